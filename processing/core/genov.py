@@ -1,0 +1,104 @@
+"""Genov's linearized corrections and the standard points of a stereo model (method.md §5).
+
+Frame of every correction here (the model frame of §5): X along the base toward the
+right photo, Y as the image y, Z depth below the cameras (positive down).  Image
+coordinates in mm, angles in radians, the scale number B/P dimensionless, results in m.
+
+Two methods:
+
+- :func:`genov_corrections`: the linearization as published.  It keeps the parallax
+  P fixed and so drops the change of the denominator of N (§5, "A defect"); it is kept
+  to reproduce the paper, not to be trusted.
+- :func:`rigorous_corrections`: the truth for the same input.  The rays are turned
+  toward nadir by their angles and re-intersected exactly (least squares, §4).
+"""
+import numpy as np
+
+from .intersection import intersect_rays
+from .rays import turn_toward
+
+POINT_NUMBERS = np.arange(1, 7)
+
+
+def standard_points(half_width_mm, base_mm):
+    """The six standard points of §5 (Genov's Table 1): arrays x1, y1, x2, y2 (mm)."""
+    a, b = float(half_width_mm), float(base_mm)
+    x1 = np.array([0.0, b, 0.0, b, 0.0, b])
+    y1 = np.array([0.0, 0.0, a, a, -a, -a])
+    x2 = x1 - b
+    y2 = y1.copy()
+    return x1, y1, x2, y2
+
+
+def components(angle_rad, x_mm, y_mm):
+    """Split a radial angle by the image direction: λx = λ·x/r, λy = λ·y/r (§5).
+
+    Each component carries the sign of its image coordinate; zero at r = 0.
+    """
+    x, y = np.asarray(x_mm, float), np.asarray(y_mm, float)
+    r = np.hypot(x, y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cx = np.where(r > 0, x / r, 0.0)
+        cy = np.where(r > 0, y / r, 0.0)
+    angle = np.asarray(angle_rad, float)
+    return angle * cx, angle * cy
+
+
+def given_angles(x_mm, y_mm, edge_rad, corner_rad):
+    """The paper's given angles: 0 at the principal point, ``edge`` on the axes (points
+    at distance a or b), ``corner`` off both axes.  Returns the radial angle (rad)."""
+    x, y = np.asarray(x_mm, float), np.asarray(y_mm, float)
+    on_axis = (x == 0) ^ (y == 0)
+    centre = (x == 0) & (y == 0)
+    return np.where(centre, 0.0, np.where(on_axis, edge_rad, corner_rad))
+
+
+def genov_corrections(x1, y1, x2, y2, l1x, l1y, l2x, l2y, focal_length_mm, scale):
+    """Genov's published linearized corrections ΔRx, ΔRy, ΔRz (m), §5.
+
+    ΔRx = −(B/P)(x1·x2·λ2x/f + x1·y2·λ2y/f − f·λ1x)
+    ΔRy = −(B/P)(y1·x2·λ2x/f + y1·y2·λ2y/f − f·λ1y)
+    ΔRz = +(B/P)(x1·λ1x + x2·λ2x + y1·λ1y + y2·λ2y)
+    Image coordinates and f in mm, angles in rad, ``scale`` = B/P; mm·scale → m.
+    """
+    f = float(focal_length_mm)
+    k = -float(scale) * 1e-3
+    dx = k * (x1 * x2 * l2x / f + x1 * y2 * l2y / f - f * l1x)
+    dy = k * (y1 * x2 * l2x / f + y1 * y2 * l2y / f - f * l1y)
+    dz = float(scale) * 1e-3 * (x1 * l1x + x2 * l2x + y1 * l1y + y2 * l2y)
+    return dx, dy, dz
+
+
+def model_geometry(x1, y1, x2, y2, focal_length_mm, scale):
+    """Vertical normal-case model: centres and object rays in a right-handed model
+    frame (X along the base, Y, Z **up**), metres.
+
+    The left centre is at the origin, the right one at (B, 0, 0) with B = scale·b where
+    b = x1 − x2 is the parallax of the first point (the standard points share it).
+    Rays are v = (x, y, −f) (mm; only their direction matters).
+    """
+    f = float(focal_length_mm)
+    base_m = float(scale) * float(np.asarray(x1 - x2).flat[0]) * 1e-3
+    c1 = np.zeros(3)
+    c2 = np.array([base_m, 0.0, 0.0])
+    d1 = np.stack([x1, y1, np.full_like(x1, -f)], axis=-1)
+    d2 = np.stack([x2, y2, np.full_like(x2, -f)], axis=-1)
+    return c1, d1, c2, d2
+
+
+def rigorous_corrections(x1, y1, x2, y2, angle1_rad, angle2_rad, focal_length_mm, scale):
+    """Re-intersect the rays turned toward nadir by their radial angles (the truth).
+
+    Returns dx, dy, dz (m, frame of §5: Z positive down), the miss distance of the
+    corrected rays (m) and the uncorrected point (model frame, Z up, m).  The
+    correction is corrected − uncorrected, the same sense as Genov's ΔR.
+    """
+    x1, y1, x2, y2 = (np.asarray(a, float) for a in (x1, y1, x2, y2))
+    c1, d1, c2, d2 = model_geometry(x1, y1, x2, y2, focal_length_mm, scale)
+    before = intersect_rays(c1, d1, c2, d2)["point"]
+    nadir = np.array([0.0, 0.0, -1.0])
+    e1 = turn_toward(d1, nadir, angle1_rad)
+    e2 = turn_toward(d2, nadir, angle2_rad)
+    after = intersect_rays(c1, e1, c2, e2)
+    delta = after["point"] - before
+    return delta[..., 0], delta[..., 1], -delta[..., 2], after["miss"], before

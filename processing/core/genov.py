@@ -102,3 +102,59 @@ def rigorous_corrections(x1, y1, x2, y2, angle1_rad, angle2_rad, focal_length_mm
     after = intersect_rays(c1, e1, c2, e2)
     delta = after["point"] - before
     return delta[..., 0], delta[..., 1], -delta[..., 2], after["miss"], before
+
+
+def nadir_to_ground_zenith(nadir_rad, camera_height_m, ground_height_m, zenith="geocentric",
+                           radius_m=6371000.0):
+    """Ground zenith angle Z (rad) of a ray leaving the camera at nadir angle θ.
+
+    ``geocentric``: on a sphere of radius ``radius_m``, sin Z = (R+H)/(R+h)·sin θ (the
+    angle at the ground, method.md §2); ``flat``: Z = θ (tan Z = L/H, seed eq. 2).
+    """
+    nadir = np.asarray(nadir_rad, float)
+    if zenith == "flat":
+        return nadir
+    if zenith != "geocentric":
+        raise ValueError(f"unknown zenith mode {zenith!r}")
+    s = (radius_m + camera_height_m) / (radius_m + ground_height_m) * np.sin(nadir)
+    return np.arcsin(np.clip(s, -1.0, 1.0))
+
+
+def standard_points_table(scale, focal_length_mm, half_width_mm, base_mm,
+                          edge_rad=None, corner_rad=None, model=None,
+                          ground_height_m=0.0, zenith="geocentric"):
+    """Genov's Tables 1–3 for a mission: both methods side by side.
+
+    Angles are either given (``edge_rad``, ``corner_rad``: the paper's 4″ and 6″) or,
+    with ``model`` (a refraction model object with ``.angle(Z, H, h)``), computed for
+    each image point from its ground zenith angle, with the camera at
+    H = scale·f + ground.  Returns a dict of arrays (one entry per point): ``point``,
+    ``x1 y1 x2 y2`` (mm), ``l1 l2`` (rad, radial), ``l1x l1y l2x l2y`` (rad),
+    ``zenith1 zenith2`` (rad), ``genov_dx/dy/dz``, ``rigorous_dx/dy/dz``,
+    ``rigorous_miss`` (m) and ``camera_height_m``.
+    """
+    f = float(focal_length_mm)
+    x1, y1, x2, y2 = standard_points(half_width_mm, base_mm)
+    camera_height_m = float(scale) * f * 1e-3 + float(ground_height_m)
+    z1 = nadir_to_ground_zenith(np.arctan(np.hypot(x1, y1) / f), camera_height_m,
+                                ground_height_m, zenith)
+    z2 = nadir_to_ground_zenith(np.arctan(np.hypot(x2, y2) / f), camera_height_m,
+                                ground_height_m, zenith)
+    if model is None:
+        lam1 = given_angles(x1, y1, edge_rad, corner_rad)
+        lam2 = given_angles(x2, y2, edge_rad, corner_rad)
+    else:
+        lam1 = np.asarray(model.angle(z1, camera_height_m, ground_height_m), float)
+        lam2 = np.asarray(model.angle(z2, camera_height_m, ground_height_m), float)
+    l1x, l1y = components(lam1, x1, y1)
+    l2x, l2y = components(lam2, x2, y2)
+    gx, gy, gz = genov_corrections(x1, y1, x2, y2, l1x, l1y, l2x, l2y, f, scale)
+    rx, ry, rz, miss, _ = rigorous_corrections(x1, y1, x2, y2, lam1, lam2, f, scale)
+    return {
+        "point": POINT_NUMBERS.copy(), "x1": x1, "y1": y1, "x2": x2, "y2": y2,
+        "l1": lam1, "l2": lam2, "l1x": l1x, "l1y": l1y, "l2x": l2x, "l2y": l2y,
+        "zenith1": z1, "zenith2": z2,
+        "genov_dx": gx, "genov_dy": gy, "genov_dz": gz,
+        "rigorous_dx": rx, "rigorous_dy": ry, "rigorous_dz": rz, "rigorous_miss": miss,
+        "camera_height_m": camera_height_m,
+    }

@@ -1,0 +1,85 @@
+"""Desktop glue: registers the Processing provider and adds a menu and toolbar button.
+
+No maths here.  Works with ``iface=None`` (qgis_process), where only the provider is
+registered.
+"""
+from qgis.core import QgsApplication
+
+from ..processing.provider import ICON, StereoRefractionProvider
+
+MENU = "Stereo Refraction"
+
+
+class StereoRefractionPlugin:
+    """The QGIS plugin object returned by ``classFactory``."""
+
+    def __init__(self, iface):
+        self.iface = iface
+        self.provider = None
+        self.actions = []
+        self.menu = None
+        self.toolbar = None
+
+    # Processing -----------------------------------------------------------------
+    def initProcessing(self):  # noqa: N802 (QGIS API)
+        """Register the provider; called by QGIS (qgis_process) and from initGui."""
+        if self.provider is None:
+            self.provider = StereoRefractionProvider()
+            QgsApplication.processingRegistry().addProvider(self.provider)
+
+    # Desktop --------------------------------------------------------------------
+    def initGui(self):  # noqa: N802 (QGIS API)
+        self.initProcessing()
+        if self.iface is None:
+            return
+        from qgis.PyQt.QtGui import QIcon
+        from qgis.PyQt.QtWidgets import QAction, QMenu
+
+        main_window = self.iface.mainWindow()
+        self.menu = QMenu(MENU, main_window)
+        self.menu.setObjectName("stereoRefractionMenu")
+        self.menu.setIcon(QIcon(ICON))
+        for alg in sorted(self.provider.algorithms(), key=lambda a: a.displayName()):
+            action = QAction(alg.icon(), alg.displayName() + "…", main_window)
+            action.setObjectName("stereorefraction_" + alg.name())
+            action.triggered.connect(lambda _=False, aid=alg.id(): self.open_dialog(aid))
+            self.menu.addAction(action)
+            self.actions.append(action)
+        menu_bar = main_window.menuBar()
+        self._menu_action = menu_bar.insertMenu(
+            self.iface.firstRightStandardMenu().menuAction(), self.menu)
+
+        self.toolbar = self.iface.addToolBar(MENU)
+        self.toolbar.setObjectName("stereoRefractionToolbar")
+        self.toolbar_action = QAction(QIcon(ICON), "Correct stereo points", main_window)
+        self.toolbar_action.setObjectName("stereorefraction_toolbar")
+        default = ("stereorefraction:correctpoints"
+                   if QgsApplication.processingRegistry().algorithmById(
+                       "stereorefraction:correctpoints") else "stereorefraction:standardpoints")
+        self.toolbar_action.triggered.connect(lambda _=False: self.open_dialog(default))
+        self.toolbar.addAction(self.toolbar_action)
+
+    def open_dialog(self, algorithm_id):
+        """Open the Processing dialog of ``algorithm_id``; returns the dialog."""
+        from processing import createAlgorithmDialog  # QGIS's own processing package
+
+        dialog = createAlgorithmDialog(algorithm_id, {})
+        if dialog is None:
+            return None
+        self.dialog = dialog  # keep a reference: the dialog is not modal
+        dialog.show()
+        return dialog
+
+    def unload(self):
+        if self.iface is not None:
+            for action in self.actions:
+                self.menu.removeAction(action)
+            if self.menu is not None:
+                self.iface.mainWindow().menuBar().removeAction(self.menu.menuAction())
+                self.menu.deleteLater()
+            if self.toolbar is not None:
+                self.toolbar.deleteLater()
+        self.actions = []
+        if self.provider is not None:
+            QgsApplication.processingRegistry().removeProvider(self.provider)
+            self.provider = None

@@ -1,0 +1,53 @@
+"""Shared plumbing of the provider's algorithms (not an algorithm itself)."""
+import os
+
+from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
+from qgis.PyQt.QtCore import QCoreApplication
+from qgis.PyQt.QtGui import QIcon
+
+from ..provider_paths import ICON, HELP_DIR
+
+
+class StereoAlgorithm(QgsProcessingAlgorithm):
+    """Base: translation, icon, group and help from ``resources/help/<name>.html``."""
+
+    HELP = ""
+
+    def tr(self, text):
+        return QCoreApplication.translate(type(self).__name__, text)
+
+    def icon(self):
+        return QIcon(ICON)
+
+    def svgIconPath(self):
+        return ICON
+
+    def group(self):
+        return self.tr("Stereo refraction")
+
+    def groupId(self):
+        return "stereorefraction"
+
+    def shortHelpString(self):
+        path = os.path.join(HELP_DIR, self.name() + ".html")
+        if os.path.exists(path):
+            with open(path, encoding="utf-8") as handle:
+                return handle.read()
+        return self.HELP
+
+    def helpUrl(self):
+        return "https://github.com/stereo-refraction/stereo_refraction#readme"
+
+    def createInstance(self):
+        return type(self)()
+
+
+def require_positive(name, label, value):
+    """Raise a QgsProcessingException naming the parameter unless value > 0."""
+    if not value > 0:
+        raise QgsProcessingException(f"{name} ({label}) must be greater than 0, got {value:g}")
+
+
+def require_non_negative(name, label, value):
+    if not value >= 0:
+        raise QgsProcessingException(f"{name} ({label}) must not be negative, got {value:g}")

@@ -1,0 +1,179 @@
+"""stereorefraction:standardpoints — Genov's standard points error budget."""
+import json
+
+from qgis.core import (QgsFeature, QgsFeatureSink, QgsField, QgsFields, QgsProcessing,
+                       QgsProcessingException, QgsProcessingOutputString,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
+                       QgsWkbTypes)
+from qgis.PyQt.QtCore import QVariant
+
+from ..core import genov, refraction
+from ..core.constants import RHO_ARCSEC
+from ..core.report import standard_points_report
+from .base import StereoAlgorithm, require_non_negative, require_positive
+
+ANGLE_MODES = ["given", "model"]
+ZENITH_MODES = ["geocentric", "flat"]
+FIELDS = ["point", "x1", "y1", "x2", "y2", "l1x", "l1y", "l2x", "l2y",
+          "genov_dx", "genov_dy", "genov_dz",
+          "rigorous_dx", "rigorous_dy", "rigorous_dz", "rigorous_miss"]
+
+
+class StandardPointsAlgorithm(StereoAlgorithm):
+    SCALE = "SCALE"
+    FOCAL_LENGTH = "FOCAL_LENGTH"
+    HALF_WIDTH = "HALF_WIDTH"
+    BASE = "BASE"
+    ANGLES = "ANGLES"
+    ANGLE_EDGE = "ANGLE_EDGE"
+    ANGLE_CORNER = "ANGLE_CORNER"
+    REFRACTION_MODEL = "REFRACTION_MODEL"
+    GROUND_HEIGHT = "GROUND_HEIGHT"
+    ZENITH = "ZENITH"
+    WAVELENGTH = "WAVELENGTH"
+    OUTPUT = "OUTPUT"
+    REPORT = "REPORT"
+    TABLE = "TABLE"
+
+    HELP = ("Genov's Tables 1–3 for any mission: the six standard points of a stereo "
+            "model, their refraction angles, and the coordinate corrections by Genov's "
+            "published linearization and by rigorous re-intersection side by side. Trust "
+            "the rigorous columns: the published linearization keeps the parallax fixed "
+            "and underestimates the height effect by a factor 1 + f²/b² at points 1 and 2.")
+
+    def name(self):
+        return "standardpoints"
+
+    def displayName(self):
+        return self.tr("Standard points error budget")
+
+    def initAlgorithm(self, config=None):
+        num = QgsProcessingParameterNumber
+        self.addParameter(num(self.SCALE, self.tr("Scale number B/P (H/f)"), num.Double,
+                              defaultValue=1200000.0))
+        self.addParameter(num(self.FOCAL_LENGTH, self.tr("Focal length f (mm)"), num.Double,
+                              defaultValue=200.0))
+        self.addParameter(num(self.HALF_WIDTH, self.tr("Half-width a across the base (mm)"),
+                              num.Double, defaultValue=70.0))
+        self.addParameter(num(self.BASE, self.tr("Photo base b (mm)"), num.Double,
+                              defaultValue=70.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.ANGLES, self.tr("Angles: given or from a refraction model"), ANGLE_MODES,
+            defaultValue="given", usesStaticStrings=True))
+        self.addParameter(num(self.ANGLE_EDGE, self.tr(
+            "Angle at image points at distance a or b (arcsec)"), num.Double, defaultValue=4.0))
+        self.addParameter(num(self.ANGLE_CORNER, self.tr(
+            "Angle at the corners (arcsec)"), num.Double, defaultValue=6.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.REFRACTION_MODEL, self.tr("Refraction model (ANGLES=model)"),
+            list(refraction.MODELS), defaultValue="kustin", usesStaticStrings=True))
+        self.addParameter(num(self.GROUND_HEIGHT, self.tr(
+            "Ground height above sea level (km, ANGLES=model)"), num.Double, defaultValue=0.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.ZENITH, self.tr("Zenith angle at the ground (ANGLES=model)"), ZENITH_MODES,
+            defaultValue="geocentric", usesStaticStrings=True))
+        self.addParameter(num(self.WAVELENGTH, self.tr(
+            "Wavelength for the ray trace (nm)"), num.Double, defaultValue=550.0))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT, self.tr("Standard points"), QgsProcessing.TypeVector))
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.REPORT, self.tr("Report (HTML)"), self.tr("HTML files (*.html)"),
+            optional=True, createByDefault=False))
+        self.addOutput(QgsProcessingOutputString(self.TABLE, self.tr("Table (JSON rows)")))
+
+    def checkParameterValues(self, parameters, context):
+        try:
+            self._read(parameters, context)
+        except QgsProcessingException as exc:
+            return False, str(exc)
+        return super().checkParameterValues(parameters, context)
+
+    def _read(self, parameters, context):
+        p = {
+            "scale": self.parameterAsDouble(parameters, self.SCALE, context),
+            "f": self.parameterAsDouble(parameters, self.FOCAL_LENGTH, context),
+            "a": self.parameterAsDouble(parameters, self.HALF_WIDTH, context),
+            "b": self.parameterAsDouble(parameters, self.BASE, context),
+            "angles": self.parameterAsEnumString(parameters, self.ANGLES, context),
+            "edge": self.parameterAsDouble(parameters, self.ANGLE_EDGE, context),
+            "corner": self.parameterAsDouble(parameters, self.ANGLE_CORNER, context),
+            "model": self.parameterAsEnumString(parameters, self.REFRACTION_MODEL, context),
+            "ground_km": self.parameterAsDouble(parameters, self.GROUND_HEIGHT, context),
+            "zenith": self.parameterAsEnumString(parameters, self.ZENITH, context),
+            "wavelength": self.parameterAsDouble(parameters, self.WAVELENGTH, context),
+        }
+        require_positive(self.SCALE, "scale number", p["scale"])
+        require_positive(self.FOCAL_LENGTH, "focal length, mm", p["f"])
+        require_positive(self.HALF_WIDTH, "half-width a, mm", p["a"])
+        require_positive(self.BASE, "photo base b, mm", p["b"])
+        require_non_negative(self.ANGLE_EDGE, "refraction angle, arcsec", p["edge"])
+        require_non_negative(self.ANGLE_CORNER, "refraction angle, arcsec", p["corner"])
+        require_positive(self.WAVELENGTH, "wavelength, nm", p["wavelength"])
+        if p["ground_km"] < -0.5:
+            raise QgsProcessingException(
+                f"GROUND_HEIGHT (km) must be at least -0.5 km, got {p['ground_km']:g}")
+        return p
+
+    def processAlgorithm(self, parameters, context, feedback):
+        p = self._read(parameters, context)
+        ground_m = p["ground_km"] * 1000.0
+        model = None
+        warnings = []
+        if p["angles"] == "model":
+            model = refraction.get_model(p["model"], wavelength_nm=p["wavelength"])
+        table = genov.standard_points_table(
+            p["scale"], p["f"], p["a"], p["b"], edge_rad=p["edge"] / RHO_ARCSEC,
+            corner_rad=p["corner"] / RHO_ARCSEC, model=model, ground_height_m=ground_m,
+            zenith=p["zenith"])
+        if model is not None:
+            import numpy as np
+
+            zen = np.concatenate([table["zenith1"], table["zenith2"]])
+            warnings = model.validity_warnings(table["camera_height_m"], ground_m, zen)
+            for w in warnings:
+                feedback.pushWarning(f"{p['model']}: {w}")
+            feedback.pushInfo(f"Camera height {table['camera_height_m'] / 1000:.3f} km; "
+                              f"angles from the {p['model']} model ({p['zenith']} zenith).")
+
+        fields = QgsFields()
+        fields.append(QgsField("point", QVariant.Int))
+        for name in FIELDS[1:]:
+            fields.append(QgsField(name, QVariant.Double))
+        sink, dest_id = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
+                                             QgsWkbTypes.NoGeometry)
+        if sink is None:
+            raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
+        rows = []
+        for i in range(6):
+            row = {"point": int(table["point"][i])}
+            for key in ("x1", "y1", "x2", "y2"):
+                row[key] = float(table[key][i]) + 0.0
+            for key in ("l1x", "l1y", "l2x", "l2y"):
+                row[key] = float(table[key][i] * RHO_ARCSEC) + 0.0
+            for key in FIELDS[9:]:
+                row[key] = float(table[key][i]) + 0.0
+            feature = QgsFeature(fields)
+            feature.setAttributes([row[k] for k in FIELDS])
+            sink.addFeature(feature, QgsFeatureSink.FastInsert)
+            rows.append(row)
+            feedback.pushInfo(
+                "point {point}: genov ({genov_dx:.2f}, {genov_dy:.2f}, {genov_dz:.2f}) m, "
+                "rigorous ({rigorous_dx:.2f}, {rigorous_dy:.2f}, {rigorous_dz:.2f}) m, "
+                "miss {rigorous_miss:.3f} m".format(**row))
+        results = {self.OUTPUT: dest_id, self.TABLE: json.dumps(rows)}
+        report = self.parameterAsFileOutput(parameters, self.REPORT, context)
+        if report:
+            inputs = [("scale B/P", f"{p['scale']:g}"), ("f (mm)", f"{p['f']:g}"),
+                      ("a (mm)", f"{p['a']:g}"), ("b (mm)", f"{p['b']:g}"),
+                      ("angles", p["angles"])]
+            if model is None:
+                inputs += [("edge angle (″)", f"{p['edge']:g}"),
+                           ("corner angle (″)", f"{p['corner']:g}")]
+            else:
+                inputs += [("refraction model", p["model"]), ("zenith", p["zenith"]),
+                           ("ground height (km)", f"{p['ground_km']:g}")]
+            with open(report, "w", encoding="utf-8") as handle:
+                handle.write(standard_points_report(table, inputs, warnings))
+            results[self.REPORT] = report
+        return results

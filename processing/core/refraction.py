@@ -1,0 +1,494 @@
+"""Atmospheric refraction models (method.md §2).
+
+Every model returns the photogrammetric refraction angle lambda (rad) at the projection
+centre: the angle between the straight chord from the ground point and the tangent of
+the real, curved ray.  Refraction displaces image points radially outward from the
+nadir point; the correction turns the observed ray toward nadir by lambda.
+
+Inputs of :meth:`RefractionModel.angle`: the GEOMETRIC zenith angle Z of the chord at
+the ground point (rad), the camera height and the ground height (m above sea level).
+
+Models (``MODELS``):
+
+* ``raytrace`` -- reference: the ray traced through a spherically layered U.S. Standard
+  Atmosphere 1976 (0..86 km, n = 1 above), n - 1 = (ns - 1)(P/Ps)(Ts/T), ns from
+  Ciddor (1996); Bouguer's invariant n r sin z = const.  Bulk look-ups interpolate a
+  table lambda(Z, Hg) traced once per camera height; :func:`trace_direct` is the trace.
+* ``kustin`` -- Genov's seed eq. 1, orbital heights.
+* ``saastamoinen`` -- high-altitude form (H > 11 km).
+* ``ardc`` -- ARDC 1959 model atmosphere / Bertram, aircraft heights.
+* ``none`` -- lambda = 0.
+"""
+import threading
+
+import numpy as np
+
+from . import atmosphere
+from .constants import EARTH_RADIUS_M, RHO_ARCSEC
+
+MODELS = ("raytrace", "kustin", "saastamoinen", "ardc", "none")
+
+
+# --------------------------------------------------------------------------------------
+# closed-form models
+# --------------------------------------------------------------------------------------
+def kustin_arcsec(zenith_rad, camera_height_km, ground_height_km):
+    """Seed eq. 1: lambda'' = 481.3 tan Z / Ha * exp(-0.1423 Hg), Ha, Hg in km."""
+    z = np.asarray(zenith_rad, dtype=float)
+    ha = np.asarray(camera_height_km, dtype=float)
+    hg = np.asarray(ground_height_km, dtype=float)
+    return 481.3 * np.tan(z) / ha * np.exp(-0.1423 * hg)
+
+
+def saastamoinen_k_urad(H_km, h_km):
+    """Saastamoinen's K (µrad) for lambda = K tan Z, H the camera and h the ground height (km).
+
+    K = 2335/(H-h) (1-0.02257h)^5.256 - 0.8540^(H-11) (82.2 + 521/(H-h)).
+
+    The sign of the 521 term: the NASA Vision Workbench implementation has -521, but
+    the term is the part of the 2335/(H-h) term that belongs to the atmosphere above
+    the aircraft, 2335 * p(11 km)/p0 = 2335 * 0.2234 = 521.6, and it has to be
+    subtracted together with 82.2 (both multiplied by the decay 0.8540^(H-11)): so
+    -0.854^(H-11) * (82.2 + 521/(H-h)), i.e. +521 inside the bracket.  With -521 the
+    formula gives e.g. 148 µrad instead of 93.5 µrad at H = 15 km (ray trace: 94).
+    """
+    H = np.asarray(H_km, dtype=float)
+    h = np.asarray(h_km, dtype=float)
+    dh = H - h
+    return 2335.0 / dh * (1.0 - 0.02257 * h) ** 5.256 - 0.8540 ** (H - 11.0) * (82.2 + 521.0 / dh)
+
+
+def ardc_k_urad(H_km, h_km):
+    """ARDC 1959 (Bertram, ASPRS Manual) K (µrad): lambda = K tan Z, H, h in km.
+
+    K = 2410 H/(H^2 - 6H + 250) - 2410 h/(h^2 - 6h + 250) * (h/H).
+    """
+    H = np.asarray(H_km, dtype=float)
+    h = np.asarray(h_km, dtype=float)
+    return 2410.0 * H / (H * H - 6.0 * H + 250.0) - 2410.0 * h / (h * h - 6.0 * h + 250.0) * (h / H)
+
+
+# --------------------------------------------------------------------------------------
+# ray trace
+# --------------------------------------------------------------------------------------
+TOP_M = atmosphere.TOP_M
+#: number of Simpson intervals of the height integral (even)
+N_INTERVALS = 400
+
+
+def _refraction_integral(c, r_g, h_g, h_top, ns1, n_int=N_INTERVALS):
+    """D(c) = int_{r_g}^{r_top} c/r [1/sqrt(n^2 r^2 - c^2) - 1/sqrt(r^2 - c^2)] dr.
+
+    The central angle a ray of invariant c sweeps from r_g to the top of the
+    atmosphere, minus that of a straight line with the same c.  Written without
+    cancellation: the bracket is -r^2 (n^2-1) / (sqrt(a) sqrt(b) (sqrt(a) + sqrt(b))),
+    a = n^2 r^2 - c^2, b = r^2 - c^2.  Composite Simpson on a uniform grid in height
+    (the integrand is smooth for Z < 85 deg; its curvature kinks at the layer bases
+    are far below the 0.01 % level at this grid).  ``c`` (..., ) and ``h_g``, ``h_top``
+    broadcast with it; the height grid is the last axis.
+    """
+    t = np.linspace(0.0, 1.0, n_int + 1)
+    L = (h_top - h_g)
+    h = h_g[..., None] + L[..., None] * t                     # (..., N+1)
+    r = (r_g - h_g)[..., None] + h                            # sphere radius + height
+    n1 = atmosphere.refractivity(h, ns1)
+    return _simpson_d(c, r, n1, L)
+
+
+def _simpson_d(c, r, n1, L):
+    n_int = r.shape[-1] - 1
+    cc = c[..., None]
+    r2 = r * r
+    n2m1 = n1 * (2.0 + n1)                                    # n^2 - 1
+    b = r2 - cc * cc
+    a = b + r2 * n2m1
+    sa = np.sqrt(a)
+    sb = np.sqrt(np.maximum(b, 0.0))
+    f = -cc * r * n2m1 / (sa * sb * (sa + sb))
+    w = np.ones(n_int + 1)
+    w[1:-1:2] = 4.0
+    w[2:-1:2] = 2.0
+    return (f @ w) * (L / (3.0 * n_int))
+
+
+def _asin_diff(s1, s2):
+    """asin(s1) - asin(s2) without cancellation."""
+    return np.arcsin(s1 * np.sqrt(1.0 - s2 * s2) - s2 * np.sqrt(1.0 - s1 * s1))
+
+
+def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550.0,
+                 radius_m=EARTH_RADIUS_M, zenith_is_launch=False, n_int=N_INTERVALS,
+                 return_launch=False):
+    """Refraction angle lambda (rad) at the camera by a direct ray trace (method.md §2).
+
+    ``zenith_rad`` is the geometric zenith angle Z of the chord at the ground point
+    (or, with ``zenith_is_launch=True``, the zenith angle of the ray leaving the
+    ground); heights in m above the sphere of radius ``radius_m``.
+
+    Method: spherically layered US Standard Atmosphere 1976, n = 1 above 86 km, so the
+    ray is straight there.  The central angle swept by the ray of Bouguer invariant
+    c = n r sin z is the straight-line angle asin(c/r_g) - asin(c/r_a) plus the
+    refraction integral D(c) (:func:`_simpson_d`, composite Simpson in height).  The
+    ray that joins the two points is found by Newton iteration on c, the derivative
+    taken from the straight line (the error shrinks by ~1e-4 per step).  Then
+    lambda = z_ray - z_chord at the camera, z_ray = asin(c / (n_a r_a)).
+
+    Broadcasts over the three inputs (the height grid is computed per distinct pair
+    of heights of the broadcast, not per zenith angle, so tables over Z are cheap).
+    Points with camera height <= ground height give 0.  ``return_launch`` also
+    returns the launch zenith angle of the ray at the ground.
+    """
+    z = np.asarray(zenith_rad, float)
+    ha = np.asarray(camera_height_m, float)
+    hg = np.asarray(ground_height_m, float)
+    ha, hg = np.broadcast_arrays(ha, hg)
+    ok = ha > hg
+    ha_s = np.where(ok, ha, hg + 1.0)
+    ns1 = float(atmosphere.ciddor_standard_air(wavelength_nm))
+    r_g = radius_m + hg
+    r_a = radius_m + ha_s
+    h_top = np.minimum(ha_s, TOP_M)
+    n_g = 1.0 + atmosphere.refractivity(hg, ns1)
+    n_a = 1.0 + atmosphere.refractivity(ha_s, ns1)
+    # refractivity along each ray depends on the two heights only, not on c
+    t = np.linspace(0.0, 1.0, n_int + 1)
+    L = np.where(h_top > hg, h_top - hg, 0.0)
+    hgrid = hg[..., None] + L[..., None] * t
+    rgrid = radius_m + hgrid
+    n1grid = atmosphere.refractivity(hgrid, ns1)
+    shape = np.broadcast_shapes(z.shape, hg.shape)
+    z = np.broadcast_to(z, shape)
+
+    if zenith_is_launch:
+        c = n_g * r_g * np.sin(z)
+        theta = _asin_diff(c / r_g, c / r_a) + _simpson_d(c, rgrid, n1grid, L)
+        # chord nadir angle at the camera from the triangle centre-ground-camera
+        zc_a = np.arctan2(r_g * np.sin(theta), r_a - r_g * np.cos(theta))
+        lam = np.arcsin(c / (n_a * r_a)) - zc_a
+        z0 = z
+    else:
+        s_g = np.sin(z)
+        s_a = r_g * s_g / r_a                                 # chord: r sin z = const
+        theta_chord = _asin_diff(s_g, s_a)
+        c = r_g * s_g
+        for _ in range(8):
+            d = _simpson_d(c, rgrid, n1grid, L)
+            g = _asin_diff(c / r_g, c / r_a) + d - theta_chord
+            dg = 1.0 / np.sqrt(r_g * r_g - c * c) - 1.0 / np.sqrt(r_a * r_a - c * c)
+            step = np.where(c > 0, g / np.where(dg > 0, dg, 1.0), 0.0)
+            c = np.maximum(c - step, 0.0)
+            if np.all(np.abs(step) <= 1e-11 * radius_m):
+                break
+        lam = _asin_diff(c / (n_a * r_a), s_a)
+        z0 = np.arcsin(c / (n_g * r_g))
+    lam = np.where(ok, lam, 0.0)
+    if return_launch:
+        return lam, z0
+    return lam
+
+
+# --------------------------------------------------------------------------------------
+# ray-trace tables for bulk look-ups
+# --------------------------------------------------------------------------------------
+TABLE_Z_MAX_DEG = 85.0
+TABLE_DZ_DEG = 0.5
+TABLE_HG_MIN_M = -500.0
+TABLE_HG_MAX_M = 9000.0
+TABLE_DHG_M = 100.0
+TABLE_N_INTERVALS = 200
+
+
+class RayTraceTable:
+    """lambda(Z, Hg) for one camera height, traced once, interpolated bilinearly.
+
+    The interpolated quantity is lambda / (tan Z (Ha - Hg)) (smooth, finite at Z = 0
+    and where the ground nears the camera; it is the K of the closed-form models over
+    the height difference) on a regular grid: Z 0..85 deg in 0.5 deg steps, Hg from
+    -500 m to min(9000 m, camera height) in 100 m steps.  Look-ups are pure index
+    arithmetic (no search), so they run at tens of millions of points per second.
+    Points outside the table (Z > 85 deg, Hg outside the range) are traced directly.
+    """
+
+    def __init__(self, camera_height_m, wavelength_nm=550.0, radius_m=EARTH_RADIUS_M):
+        self.camera_height_m = float(camera_height_m)
+        self.wavelength_nm = wavelength_nm
+        self.radius_m = radius_m
+        hg_max = min(TABLE_HG_MAX_M, self.camera_height_m)
+        nh = max(int(np.ceil((hg_max - TABLE_HG_MIN_M) / TABLE_DHG_M)), 1)
+        self.hg0 = TABLE_HG_MIN_M
+        self.dhg = (hg_max - TABLE_HG_MIN_M) / nh if hg_max > TABLE_HG_MIN_M else 1.0
+        self.hg_max = hg_max
+        nz = int(round(TABLE_Z_MAX_DEG / TABLE_DZ_DEG))
+        self.dz = np.radians(TABLE_DZ_DEG)
+        self.z_max = np.radians(TABLE_Z_MAX_DEG)
+        zdeg = np.linspace(0.0, TABLE_Z_MAX_DEG, nz + 1)
+        zdeg[0] = 1e-3                                          # lambda/tan Z at Z -> 0
+        zr = np.radians(zdeg)
+        hg = self.hg0 + self.dhg * np.arange(nh + 1)
+        if self.camera_height_m <= TABLE_HG_MIN_M:
+            self.k = np.zeros((nz + 1, nh + 1))
+        else:
+            # the last node may be the camera height itself: trace it 5 m below (the
+            # interpolated quantity varies on the scale of the atmosphere, ~7 km)
+            dh = np.maximum(self.camera_height_m - hg, 5.0)
+            lam = trace_direct(zr[:, None], (self.camera_height_m - dh)[None, :] + dh,
+                               (self.camera_height_m - dh)[None, :], wavelength_nm,
+                               radius_m, n_int=TABLE_N_INTERVALS)
+            # lambda / (tan Z (Ha - Hg)): finite where the ground nears the camera
+            self.k = lam / np.tan(zr)[:, None] / dh[None, :]      # (nz+1, nh+1)
+        self.nz, self.nh = nz, nh
+        self._kflat = np.ascontiguousarray(self.k).ravel()
+
+    def inside(self, zenith_rad, ground_height_m):
+        z = np.asarray(zenith_rad, float)
+        hg = np.asarray(ground_height_m, float)
+        return (z >= 0) & (z <= self.z_max) & (hg >= self.hg0) & (hg <= self.hg_max)
+
+    def lookup(self, zenith_rad, ground_height_m):
+        """Bilinear interpolation of lambda/tan Z, times tan Z; only for points inside."""
+        z = np.asarray(zenith_rad, float)
+        hg = np.asarray(ground_height_m, float)
+        u = z * (1.0 / self.dz)
+        v = (hg - self.hg0) * (1.0 / self.dhg)
+        i = np.clip(u.astype(np.intp), 0, self.nz - 1)
+        j = np.clip(v.astype(np.intp), 0, max(self.nh - 1, 0))
+        fu = u - i
+        fv = v - j
+        idx = i * (self.nh + 1) + j
+        kf = self._kflat
+        if self.nh == 0:
+            k = kf[idx] * (1 - fu) + kf[idx + 1] * fu
+        else:
+            k00 = kf[idx]
+            k01 = kf[idx + 1]
+            k10 = kf[idx + self.nh + 1]
+            k11 = kf[idx + self.nh + 2]
+            k0 = k00 + (k01 - k00) * fv
+            k1 = k10 + (k11 - k10) * fv
+            k = k0 + (k1 - k0) * fu
+        return k * np.tan(z) * (self.camera_height_m - hg)
+
+    def angle(self, zenith_rad, ground_height_m):
+        z, hg = np.broadcast_arrays(np.asarray(zenith_rad, float),
+                                    np.asarray(ground_height_m, float))
+        inside = self.inside(z, hg)
+        if inside.all():
+            return self.lookup(z, hg)
+        out = np.empty(z.shape)
+        out[inside] = self.lookup(z[inside], hg[inside])
+        o = ~inside
+        out[o] = trace_direct(z[o], self.camera_height_m, hg[o], self.wavelength_nm,
+                              self.radius_m)
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# model objects
+# --------------------------------------------------------------------------------------
+class RefractionModel:
+    """Base: ``angle(zenith_rad, camera_height_m, ground_height_m) -> lambda_rad``."""
+    name = ""
+    valid_range = ""
+
+    def angle(self, zenith_rad, camera_height_m, ground_height_m):
+        raise NotImplementedError
+
+    def angle_arcsec(self, zenith_rad, camera_height_m, ground_height_m):
+        return self.angle(zenith_rad, camera_height_m, ground_height_m) * RHO_ARCSEC
+
+    def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
+        return _common_warnings(self.name, camera_height_m, ground_height_m)
+
+    def __repr__(self):
+        return "<RefractionModel %s>" % self.name
+
+
+def _arr(x):
+    return np.atleast_1d(np.asarray(x, dtype=float))
+
+
+def _common_warnings(name, camera_height_m, ground_height_m):
+    ha = _arr(camera_height_m)
+    hg = _arr(ground_height_m)
+    ha, hg = np.broadcast_arrays(ha, hg)
+    out = []
+    if np.any(ha <= hg):
+        out.append("%s: %d point(s) with the camera not above the ground; refraction set to 0"
+                   % (name, int(np.count_nonzero(ha <= hg))))
+    return out
+
+
+def _zenith_warning(name, zenith_rad, limit_deg, what):
+    if zenith_rad is None:
+        return []
+    z = _arr(zenith_rad)
+    nbad = int(np.count_nonzero(z > np.radians(limit_deg)))
+    if nbad:
+        return ["%s: %d point(s) with zenith angle above %g deg (%s)"
+                % (name, nbad, limit_deg, what)]
+    return []
+
+
+class KustinModel(RefractionModel):
+    name = "kustin"
+    valid_range = "camera height Ha >= 70 km (orbital photography); seed eq. 1"
+
+    def angle(self, zenith_rad, camera_height_m, ground_height_m):
+        ha = np.asarray(camera_height_m, float)
+        hg = np.asarray(ground_height_m, float)
+        lam = kustin_arcsec(zenith_rad, ha / 1000.0, hg / 1000.0) / RHO_ARCSEC
+        return np.where(ha > hg, lam, 0.0)
+
+    def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
+        w = _common_warnings(self.name, camera_height_m, ground_height_m)
+        ha = _arr(camera_height_m)
+        if np.any(ha < 70000.0):
+            w.append("kustin: camera height %.1f km is below the 70 km the formula is made for "
+                     "(orbital heights); use raytrace or ardc" % (ha.min() / 1000.0))
+        return w + _zenith_warning(self.name, zenith_rad, 85.0, "tan Z formula")
+
+
+class SaastamoinenModel(RefractionModel):
+    name = "saastamoinen"
+    valid_range = ("camera height H > 11 km (high-altitude form), ground height h < 11 km")
+
+    def angle(self, zenith_rad, camera_height_m, ground_height_m):
+        ha = np.asarray(camera_height_m, float)
+        hg = np.asarray(ground_height_m, float)
+        ok = ha > hg
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = saastamoinen_k_urad(ha / 1000.0, hg / 1000.0) * 1e-6
+        return np.where(ok, np.maximum(k, 0.0) * np.tan(zenith_rad), 0.0)
+
+    def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
+        w = _common_warnings(self.name, camera_height_m, ground_height_m)
+        ha = _arr(camera_height_m)
+        hg = _arr(ground_height_m)
+        if np.any(ha <= 11000.0):
+            w.append("saastamoinen: camera height %.1f km is not above 11 km; the high-altitude "
+                     "form does not hold there (use ardc or raytrace)" % (ha.min() / 1000.0))
+        if np.any(hg >= 11000.0):
+            w.append("saastamoinen: ground height above 11 km is outside the formula")
+        return w + _zenith_warning(self.name, zenith_rad, 85.0, "tan Z formula")
+
+
+#: ARDC upper limit of the camera height (m).  The ARDC/Bertram K is a fit made for
+#: aircraft photography; against the ray trace through the 1976 atmosphere it stays
+#: within 1.5 % for 1..20 km (see tests/test_refraction.py) but it is a fit, not a
+#: model of the atmosphere, and its K decays too slowly above the stratosphere (at 100
+#: km it gives 22.7 µrad where the ray trace gives 23.5 µrad; at 30 km it is 2.7 % off).
+ARDC_MAX_HEIGHT_M = 20000.0
+#: ARDC: "near-vertical" photography; beyond 45 deg the lambda = K tan Z form is more
+#: than ~1 % off the trace at low heights.
+ARDC_MAX_ZENITH_DEG = 45.0
+
+
+class ArdcModel(RefractionModel):
+    name = "ardc"
+    valid_range = ("aircraft heights, camera height H <= 20 km, near-vertical photos "
+                   "(Z <= 45 deg); ARDC 1959 / Bertram")
+
+    def angle(self, zenith_rad, camera_height_m, ground_height_m):
+        ha = np.asarray(camera_height_m, float)
+        hg = np.asarray(ground_height_m, float)
+        ok = ha > hg
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = ardc_k_urad(ha / 1000.0, hg / 1000.0) * 1e-6
+        return np.where(ok, np.maximum(k, 0.0) * np.tan(zenith_rad), 0.0)
+
+    def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
+        w = _common_warnings(self.name, camera_height_m, ground_height_m)
+        ha = _arr(camera_height_m)
+        if np.any(ha > ARDC_MAX_HEIGHT_M):
+            w.append("ardc: camera height %.1f km is above the %g km aircraft heights the ARDC "
+                     "model is made for; use raytrace" % (ha.max() / 1000.0,
+                                                          ARDC_MAX_HEIGHT_M / 1000.0))
+        return w + _zenith_warning(self.name, zenith_rad, ARDC_MAX_ZENITH_DEG,
+                                   "not near-vertical")
+
+
+class NoneModel(RefractionModel):
+    name = "none"
+    valid_range = "no refraction (lambda = 0)"
+
+    def angle(self, zenith_rad, camera_height_m, ground_height_m):
+        return np.zeros(np.broadcast_shapes(np.shape(zenith_rad), np.shape(camera_height_m),
+                                            np.shape(ground_height_m)))
+
+    def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
+        return []
+
+
+class RayTraceModel(RefractionModel):
+    """Reference model: tables per camera height (rounded to 1 m), cached."""
+    name = "raytrace"
+    valid_range = ("any camera height (atmosphere 0..86 km, straight ray above), "
+                   "zenith angle Z < 85 deg")
+
+    def __init__(self, wavelength_nm=550.0, radius_m=EARTH_RADIUS_M):
+        self.wavelength_nm = float(wavelength_nm)
+        self.radius_m = float(radius_m)
+        self.ns_minus_1 = float(atmosphere.ciddor_standard_air(self.wavelength_nm))
+        self._tables = {}
+        self._lock = threading.Lock()
+
+    def table(self, camera_height_m):
+        key = int(round(float(camera_height_m)))
+        with self._lock:
+            tab = self._tables.get(key)
+        if tab is None:
+            tab = RayTraceTable(key, self.wavelength_nm, self.radius_m)
+            with self._lock:
+                self._tables[key] = tab
+        return tab
+
+    def direct(self, zenith_rad, camera_height_m, ground_height_m):
+        return trace_direct(zenith_rad, camera_height_m, ground_height_m, self.wavelength_nm,
+                            self.radius_m)
+
+    def angle(self, zenith_rad, camera_height_m, ground_height_m):
+        z, ha, hg = np.broadcast_arrays(np.asarray(zenith_rad, float),
+                                        np.asarray(camera_height_m, float),
+                                        np.asarray(ground_height_m, float))
+        if ha.size == 0:
+            return np.zeros(z.shape)
+        ha_key = np.round(ha)
+        first = ha_key.flat[0]
+        if np.all(ha_key == first):
+            out = self.table(first).angle(z, hg)
+        else:
+            out = np.empty(z.shape)
+            keys, inv = np.unique(ha_key.ravel(), return_inverse=True)
+            zf, hgf, of = z.ravel(), hg.ravel(), out.reshape(-1)
+            for m, key in enumerate(keys):
+                sel = inv == m
+                of[sel] = self.table(key).angle(zf[sel], hgf[sel])
+        return np.where(ha > hg, out, 0.0)
+
+    def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
+        w = _common_warnings(self.name, camera_height_m, ground_height_m)
+        hg = _arr(ground_height_m)
+        if np.any(hg > TOP_M):
+            w.append("raytrace: ground height above the 86 km top of the atmosphere model")
+        return w + _zenith_warning(self.name, zenith_rad, 85.0,
+                                   "near-grazing rays, spherical layering not reliable")
+
+
+_MODEL_CLASSES = {"kustin": KustinModel, "saastamoinen": SaastamoinenModel,
+                  "ardc": ArdcModel, "none": NoneModel}
+_RAYTRACE_CACHE = {}
+
+
+def get_model(name, wavelength_nm=550.0):
+    """The refraction model ``name`` (one of ``MODELS``).  The raytrace model object (with
+    its table cache) is shared per wavelength."""
+    key = str(name).strip().lower()
+    if key == "raytrace":
+        wl = float(wavelength_nm)
+        model = _RAYTRACE_CACHE.get(wl)
+        if model is None:
+            model = _RAYTRACE_CACHE.setdefault(wl, RayTraceModel(wl))
+        return model
+    if key not in _MODEL_CLASSES:
+        raise ValueError("unknown refraction model %r; choose one of %s" % (name, ", ".join(MODELS)))
+    return _MODEL_CLASSES[key]()

@@ -189,19 +189,24 @@ def test_photogrammetric_convention_and_round_trip():
 
 
 def test_photogrammetric_radial_dr_sign():
-    model = D.make_distortion(PHOTOGRAMMETRIC, F)
+    weak = dict(PHOTOGRAMMETRIC, K1=-2.5e-8, K2=1.2e-12, K3=0.0)
+    model = D.make_distortion(weak, F)
     r = np.array([0.0, 50.0, 100.0])
     dr = model.radial_dr_mm(r)
-    # distorted - ideal ≈ -(K1 r³ + K2 r⁵ + K3 r⁷) (K1 < 0: outward, pincushion sense)
-    approx = -(PHOTOGRAMMETRIC["K1"] * r ** 3 + PHOTOGRAMMETRIC["K2"] * r ** 5
-               + PHOTOGRAMMETRIC["K3"] * r ** 7)
+    # distorted - ideal ≈ -(K1 r³ + K2 r⁵ + K3 r⁷): K1 < 0 means outward
+    approx = -(weak["K1"] * r ** 3 + weak["K2"] * r ** 5)
     np.testing.assert_allclose(dr, approx, rtol=1e-3, atol=1e-15)
-    # exactly: correcting the distorted radius gives back r
-    rd = r + dr
-    x, _, _ = model.undistort(rd, 0 * rd)
-    nodec = D.make_distortion(dict(PHOTOGRAMMETRIC, P1=0.0, P2=0.0), F)
-    x, _, _ = nodec.undistort(rd, 0 * rd)
-    np.testing.assert_allclose(x, r, atol=1e-12)
+    assert dr[2] > 0
+    # exactly, for the strong lens too: correcting the distorted radius gives back r
+    for spec in (weak, PHOTOGRAMMETRIC):
+        model = D.make_distortion(spec, F)
+        rd = r + model.radial_dr_mm(r)
+        nodec = D.make_distortion(dict(spec, P1=0.0, P2=0.0), F)
+        x, _, ok = nodec.undistort(rd, 0 * rd)
+        assert ok.all()
+        np.testing.assert_allclose(x, r, atol=1e-12)
+    # negative radius: odd function
+    assert model.radial_dr_mm(-50.0) == pytest.approx(-model.radial_dr_mm(50.0))
 
 
 def test_photogrammetric_distort_non_convergence_warns():
@@ -253,10 +258,14 @@ def test_radial_table_angle_independent_table():
                                    dr_um=(dr_tab * 1000).tolist()), f)
     r = np.linspace(0, 150, 77)
     dr = model.radial_dr_mm(r)
-    np.testing.assert_allclose(dr, r * k1 * (r / f) ** 2, atol=2e-6)
+    # linear interpolation error bound h²/8·max|Δr''| = 6|k1|·150/f²/8 for h = 1 mm
+    np.testing.assert_allclose(dr, r * k1 * (r / f) ** 2, rtol=0,
+                               atol=6 * abs(k1) * 150 / f ** 2 / 8 * 1.01)
     exact = np.arctan((r + dr) / f) - np.arctan(r / f)
     lam = D.distortion_angle_rad(f, r, dr)
-    np.testing.assert_allclose(lam, exact, atol=1e-9)
+    # second order: relative error ≈ Δr·r/(f² + r²) < 5e-4 here
+    np.testing.assert_allclose(lam, exact, rtol=6e-4, atol=1e-15)
+    assert -100 < lam[-1] * RHO_ARCSEC < -98  # a strong lens: -0.144 mm at r = 150 mm
 
 
 def test_none_model():
@@ -338,9 +347,6 @@ def test_no_numpy_warnings_leak():
 
 
 # ----------------------------------------------------------------- properties
-
-coef = st.floats(-1.0, 1.0)
-
 
 @settings(max_examples=200, deadline=None)
 @given(k1=st.floats(-0.3, 0.3), k2=st.floats(-0.1, 0.1), k3=st.floats(-0.05, 0.05),

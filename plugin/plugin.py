@@ -24,8 +24,12 @@ class StereoRefractionPlugin:
     def initProcessing(self):  # noqa: N802 (QGIS API)
         """Register the provider; called by QGIS (qgis_process) and from initGui."""
         if self.provider is None:
-            self.provider = StereoRefractionProvider()
-            QgsApplication.processingRegistry().addProvider(self.provider)
+            provider = StereoRefractionProvider()
+            if QgsApplication.processingRegistry().addProvider(provider):
+                self.provider = provider
+            else:  # already registered (by an earlier instance): use that one
+                self.provider = QgsApplication.processingRegistry().providerById(
+                    provider.id())
 
     # Desktop --------------------------------------------------------------------
     def initGui(self):  # noqa: N802 (QGIS API)
@@ -61,11 +65,14 @@ class StereoRefractionPlugin:
 
     def open_dialog(self, algorithm_id):
         """Open the Processing dialog of ``algorithm_id``; returns the dialog."""
-        from processing import createAlgorithmDialog  # QGIS's own processing package
+        # QGIS's own processing package (the desktop's algorithm dialog)
+        from processing.gui.AlgorithmDialog import AlgorithmDialog
 
-        dialog = createAlgorithmDialog(algorithm_id, {})
-        if dialog is None:
+        alg = QgsApplication.processingRegistry().createAlgorithmById(algorithm_id)
+        if alg is None:
             return None
+        parent = self.iface.mainWindow()
+        dialog = alg.createCustomParametersWidget(parent) or AlgorithmDialog(alg, parent=parent)
         self.dialog = dialog  # keep a reference: the dialog is not modal
         dialog.show()
         return dialog

@@ -105,10 +105,14 @@ def _simpson_d(c, r, n1, L):
     sa = np.sqrt(a)
     sb = np.sqrt(np.maximum(b, 0.0))
     f = -cc * r * n2m1 / (sa * sb * (sa + sb))
+    return (f @ _simpson_weights(n_int)) * (L / (3.0 * n_int))
+
+
+def _simpson_weights(n_int):
     w = np.ones(n_int + 1)
     w[1:-1:2] = 4.0
     w[2:-1:2] = 2.0
-    return (f @ w) * (L / (3.0 * n_int))
+    return w
 
 
 def _asin_diff(s1, s2):
@@ -167,20 +171,51 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
         lam = np.arcsin(c / (n_a * r_a)) - zc_a
         z0 = z
     else:
-        s_g = np.sin(z)
-        s_a = r_g * s_g / r_a                                 # chord: r sin z = const
-        theta_chord = _asin_diff(s_g, s_a)
-        c = r_g * s_g
+        # chord: straight line, r sin z = c0; the ray: c = c0 + delta.  Both join the same
+        # two points, so  theta_s(c) - theta_s(c0) + D(c) = 0  with theta_s the central
+        # angle of a straight line of invariant c.  Written as delta * S(c, c0) + D(c) = 0,
+        # S the exact secant slope (integrand free of cancellation), and iterated as a
+        # fixed point delta = -D(c)/S (contraction ~ n - 1, i.e. 1e-3 per step): every
+        # term keeps full relative precision even for a ground a metre below the camera.
+        c0 = r_g * np.sin(z)
+        s_a = c0 / r_a
+        w = _simpson_weights(n_int) * (L / (3.0 * n_int))[..., None]
+        r_top = radius_m + h_top
+        delta = np.zeros(shape)
+        r2 = rgrid * rgrid                                    # height-only quantities
+        n2m1 = n1grid * (2.0 + n1grid)
+        r2n = r2 * n2m1
+        c0c = c0[..., None]
+        b0 = np.sqrt(np.maximum(r2 - c0c * c0c, 0.0))
+        wr = w * rgrid
         for _ in range(8):
-            d = _simpson_d(c, rgrid, n1grid, L)
-            g = _asin_diff(c / r_g, c / r_a) + d - theta_chord
-            dg = 1.0 / np.sqrt(r_g * r_g - c * c) - 1.0 / np.sqrt(r_a * r_a - c * c)
-            step = np.where(c > 0, g / np.where(dg > 0, dg, 1.0), 0.0)
-            c = np.maximum(c - step, 0.0)
-            if np.all(np.abs(step) <= 1e-11 * radius_m):
+            c = c0 + delta
+            cc = c[..., None]
+            b1 = np.sqrt(np.maximum(r2 - cc * cc, 0.0))
+            sa = np.sqrt(b1 * b1 + r2n)
+            f_d = n2m1 / (sa * b1 * (sa + b1))
+            f_s = (b0 * b1) * (cc * b0 + c0c * b1)
+            d = -c * np.sum(f_d * wr, axis=-1)
+            slope = (c + c0) * np.sum(wr / f_s, axis=-1)
+            # straight ray above the atmosphere: slope at the mid invariant
+            cm = c0 + 0.5 * delta
+            ta = np.sqrt(np.maximum(r_top * r_top - cm * cm, 0.0))
+            tb = np.sqrt(np.maximum(r_a * r_a - cm * cm, 0.0))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                above = np.where(r_a > r_top, (r_a * r_a - r_top * r_top) / (ta * tb * (ta + tb)),
+                                 0.0)
+            slope = slope + above
+            new = np.where(slope > 0, -d / np.where(slope > 0, slope, 1.0), 0.0)
+            step = new - delta
+            delta = new
+            if np.all(np.abs(step) <= 1e-10 * np.abs(delta) + 1e-15):
                 break
-        lam = _asin_diff(c / (n_a * r_a), s_a)
-        z0 = np.arcsin(c / (n_g * r_g))
+        # lambda = asin(c / (n_a r_a)) - asin(c0 / r_a), without cancellation
+        ds = (delta - (n_a - 1.0) * c0) / (n_a * r_a)
+        x = s_a + ds
+        lam = np.arcsin(ds * (2.0 * s_a + ds)
+                        / (x * np.sqrt(1.0 - s_a * s_a) + s_a * np.sqrt(1.0 - x * x)))
+        z0 = np.arcsin((c0 + delta) / (n_g * r_g))
     lam = np.where(ok, lam, 0.0)
     if return_launch:
         return lam, z0
@@ -222,20 +257,23 @@ class RayTraceTable:
         self.dz = np.radians(TABLE_DZ_DEG)
         self.z_max = np.radians(TABLE_Z_MAX_DEG)
         zdeg = np.linspace(0.0, TABLE_Z_MAX_DEG, nz + 1)
-        zdeg[0] = 1e-3                                          # lambda/tan Z at Z -> 0
+        # Z = 0 has lambda = 0: its node is extrapolated from Z = dZ/2 and dZ (the
+        # interpolated quantity is even in Z), a tiny Z would lose digits
+        zdeg[0] = 0.5 * TABLE_DZ_DEG
         zr = np.radians(zdeg)
         hg = self.hg0 + self.dhg * np.arange(nh + 1)
         if self.camera_height_m <= TABLE_HG_MIN_M:
             self.k = np.zeros((nz + 1, nh + 1))
         else:
-            # the last node may be the camera height itself: trace it 5 m below (the
+            # the last node may be the camera height itself: trace it 20 m below (the
             # interpolated quantity varies on the scale of the atmosphere, ~7 km)
-            dh = np.maximum(self.camera_height_m - hg, 5.0)
+            dh = np.maximum(self.camera_height_m - hg, 20.0)
             lam = trace_direct(zr[:, None], (self.camera_height_m - dh)[None, :] + dh,
                                (self.camera_height_m - dh)[None, :], wavelength_nm,
                                radius_m, n_int=TABLE_N_INTERVALS)
             # lambda / (tan Z (Ha - Hg)): finite where the ground nears the camera
             self.k = lam / np.tan(zr)[:, None] / dh[None, :]      # (nz+1, nh+1)
+            self.k[0] = (4.0 * self.k[0] - self.k[1]) / 3.0
         self.nz, self.nh = nz, nh
         self._kflat = np.ascontiguousarray(self.k).ravel()
 
@@ -244,10 +282,14 @@ class RayTraceTable:
         hg = np.asarray(ground_height_m, float)
         return (z >= 0) & (z <= self.z_max) & (hg >= self.hg0) & (hg <= self.hg_max)
 
-    def lookup(self, zenith_rad, ground_height_m):
-        """Bilinear interpolation of lambda/tan Z, times tan Z; only for points inside."""
+    def lookup(self, zenith_rad, ground_height_m, camera_height_m=None):
+        """Bilinear interpolation of lambda / (tan Z (Ha - Hg)), times tan Z (Ha - Hg);
+        only for points inside.  ``camera_height_m`` is the true camera height (the
+        table's is rounded to 1 m): the factor Ha - Hg takes it, so the rounding does
+        not show even where the ground is a few metres below the camera."""
         z = np.asarray(zenith_rad, float)
         hg = np.asarray(ground_height_m, float)
+        ha = self.camera_height_m if camera_height_m is None else camera_height_m
         u = z * (1.0 / self.dz)
         v = (hg - self.hg0) * (1.0 / self.dhg)
         i = np.clip(u.astype(np.intp), 0, self.nz - 1)
@@ -266,19 +308,22 @@ class RayTraceTable:
             k0 = k00 + (k01 - k00) * fv
             k1 = k10 + (k11 - k10) * fv
             k = k0 + (k1 - k0) * fu
-        return k * np.tan(z) * (self.camera_height_m - hg)
+        return k * np.tan(z) * (ha - hg)
 
-    def angle(self, zenith_rad, ground_height_m):
-        z, hg = np.broadcast_arrays(np.asarray(zenith_rad, float),
-                                    np.asarray(ground_height_m, float))
-        inside = self.inside(z, hg)
+    def angle(self, zenith_rad, ground_height_m, camera_height_m=None):
+        """lambda (rad); ``camera_height_m`` (scalar or broadcast) defaults to the table's."""
+        if camera_height_m is None:
+            camera_height_m = self.camera_height_m
+        z, hg, ha = np.broadcast_arrays(np.asarray(zenith_rad, float),
+                                        np.asarray(ground_height_m, float),
+                                        np.asarray(camera_height_m, float))
+        inside = self.inside(z, hg) & (hg < ha)
         if inside.all():
-            return self.lookup(z, hg)
-        out = np.empty(z.shape)
-        out[inside] = self.lookup(z[inside], hg[inside])
+            return self.lookup(z, hg, ha)
+        out = np.zeros(z.shape)
+        out[inside] = self.lookup(z[inside], hg[inside], ha[inside])
         o = ~inside
-        out[o] = trace_direct(z[o], self.camera_height_m, hg[o], self.wavelength_nm,
-                              self.radius_m)
+        out[o] = trace_direct(z[o], ha[o], hg[o], self.wavelength_nm, self.radius_m)
         return out
 
 
@@ -455,14 +500,14 @@ class RayTraceModel(RefractionModel):
         ha_key = np.round(ha)
         first = ha_key.flat[0]
         if np.all(ha_key == first):
-            out = self.table(first).angle(z, hg)
+            out = self.table(first).angle(z, hg, ha)
         else:
             out = np.empty(z.shape)
             keys, inv = np.unique(ha_key.ravel(), return_inverse=True)
-            zf, hgf, of = z.ravel(), hg.ravel(), out.reshape(-1)
+            zf, hgf, haf, of = z.ravel(), hg.ravel(), ha.ravel(), out.reshape(-1)
             for m, key in enumerate(keys):
                 sel = inv == m
-                of[sel] = self.table(key).angle(zf[sel], hgf[sel])
+                of[sel] = self.table(key).angle(zf[sel], hgf[sel], haf[sel])
         return np.where(ha > hg, out, 0.0)
 
     def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):

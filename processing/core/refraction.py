@@ -72,31 +72,42 @@ def ardc_k_urad(H_km, h_km):
 # ray trace
 # --------------------------------------------------------------------------------------
 TOP_M = atmosphere.TOP_M
-#: number of Simpson intervals of the height integral (even)
-N_INTERVALS = 400
+#: Simpson intervals per atmosphere layer of the height integral (even); the grid has
+#: nodes at the layer bases, where the temperature gradient (and so the integrand's
+#: curvature) jumps, so the composite rule keeps its order
+N_INTERVALS = 48
+#: geometric heights (m) of the USSA 1976 layer bases 11..71 km' (geopotential)
+_LAYER_Z = atmosphere.R0_EARTH * atmosphere.LAYER_BASE_H[1:] / (
+    atmosphere.R0_EARTH - atmosphere.LAYER_BASE_H[1:])
 
 
-def _refraction_integral(c, r_g, h_g, h_top, ns1, n_int=N_INTERVALS):
-    """D(c) = int_{r_g}^{r_top} c/r [1/sqrt(n^2 r^2 - c^2) - 1/sqrt(r^2 - c^2)] dr.
+def _height_grid(h_g, h_top, n_int):
+    """Integration nodes (..., M) and Simpson weights (..., M) from h_g to h_top (m).
 
-    The central angle a ray of invariant c sweeps from r_g to the top of the
-    atmosphere, minus that of a straight line with the same c.  Written without
-    cancellation: the bracket is -r^2 (n^2-1) / (sqrt(a) sqrt(b) (sqrt(a) + sqrt(b))),
-    a = n^2 r^2 - c^2, b = r^2 - c^2.  Composite Simpson on a uniform grid in height
-    (the integrand is smooth for Z < 85 deg; its curvature kinks at the layer bases
-    are far below the 0.01 % level at this grid).  ``c`` (..., ) and ``h_g``, ``h_top``
-    broadcast with it; the height grid is the last axis.
-    """
+    Segments between the layer bases, each with ``n_int`` intervals (empty segments
+    get zero weight)."""
+    h_g = np.asarray(h_g, float)
+    h_top = np.asarray(h_top, float)
+    edges = np.concatenate(([-np.inf], _LAYER_Z, [np.inf]))
     t = np.linspace(0.0, 1.0, n_int + 1)
-    L = (h_top - h_g)
-    h = h_g[..., None] + L[..., None] * t                     # (..., N+1)
-    r = (r_g - h_g)[..., None] + h                            # sphere radius + height
-    n1 = atmosphere.refractivity(h, ns1)
-    return _simpson_d(c, r, n1, L)
+    ws = _simpson_weights(n_int) / (3.0 * n_int)
+    nodes, weights = [], []
+    for lo_e, hi_e in zip(edges[:-1], edges[1:]):
+        lo = np.clip(h_g, lo_e, hi_e)
+        hi = np.clip(h_top, lo_e, hi_e)
+        L = np.maximum(hi - lo, 0.0)
+        nodes.append(lo[..., None] + L[..., None] * t)
+        weights.append(L[..., None] * ws)
+    return np.concatenate(nodes, axis=-1), np.concatenate(weights, axis=-1)
 
 
-def _simpson_d(c, r, n1, L):
-    n_int = r.shape[-1] - 1
+def _simpson_d(c, r, n1, w):
+    """D(c) = int c/r [1/sqrt(n^2 r^2 - c^2) - 1/sqrt(r^2 - c^2)] dr on nodes r, weights w.
+
+    The central angle a ray of invariant c sweeps through the atmosphere minus that of
+    a straight line with the same c, written without cancellation: the bracket is
+    -r^2 (n^2-1) / (sqrt(a) sqrt(b) (sqrt(a) + sqrt(b))), a = n^2 r^2 - c^2,
+    b = r^2 - c^2."""
     cc = c[..., None]
     r2 = r * r
     n2m1 = n1 * (2.0 + n1)                                    # n^2 - 1
@@ -105,7 +116,7 @@ def _simpson_d(c, r, n1, L):
     sa = np.sqrt(a)
     sb = np.sqrt(np.maximum(b, 0.0))
     f = -cc * r * n2m1 / (sa * sb * (sa + sb))
-    return (f @ _simpson_weights(n_int)) * (L / (3.0 * n_int))
+    return np.sum(f * w, axis=-1)
 
 
 def _simpson_weights(n_int):
@@ -132,7 +143,8 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
     Method: spherically layered US Standard Atmosphere 1976, n = 1 above 86 km, so the
     ray is straight there.  The central angle swept by the ray of Bouguer invariant
     c = n r sin z is the straight-line angle asin(c/r_g) - asin(c/r_a) plus the
-    refraction integral D(c) (:func:`_simpson_d`, composite Simpson in height).  The
+    refraction integral D(c) (:func:`_simpson_d`, composite Simpson in height,
+    nodes at the layer bases).  The
     ray that joins the two points is found by Newton iteration on c, the derivative
     taken from the straight line (the error shrinks by ~1e-4 per step).  Then
     lambda = z_ray - z_chord at the camera, z_ray = asin(c / (n_a r_a)).
@@ -155,9 +167,7 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
     n_g = 1.0 + atmosphere.refractivity(hg, ns1)
     n_a = 1.0 + atmosphere.refractivity(ha_s, ns1)
     # refractivity along each ray depends on the two heights only, not on c
-    t = np.linspace(0.0, 1.0, n_int + 1)
-    L = np.where(h_top > hg, h_top - hg, 0.0)
-    hgrid = hg[..., None] + L[..., None] * t
+    hgrid, w = _height_grid(hg, np.maximum(h_top, hg), n_int)
     rgrid = radius_m + hgrid
     n1grid = atmosphere.refractivity(hgrid, ns1)
     shape = np.broadcast_shapes(z.shape, hg.shape)
@@ -165,7 +175,7 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
 
     if zenith_is_launch:
         c = n_g * r_g * np.sin(z)
-        theta = _asin_diff(c / r_g, c / r_a) + _simpson_d(c, rgrid, n1grid, L)
+        theta = _asin_diff(c / r_g, c / r_a) + _simpson_d(c, rgrid, n1grid, w)
         # chord nadir angle at the camera from the triangle centre-ground-camera
         zc_a = np.arctan2(r_g * np.sin(theta), r_a - r_g * np.cos(theta))
         lam = np.arcsin(c / (n_a * r_a)) - zc_a
@@ -179,7 +189,6 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
         # term keeps full relative precision even for a ground a metre below the camera.
         c0 = r_g * np.sin(z)
         s_a = c0 / r_a
-        w = _simpson_weights(n_int) * (L / (3.0 * n_int))[..., None]
         r_top = radius_m + h_top
         delta = np.zeros(shape)
         r2 = rgrid * rgrid                                    # height-only quantities
@@ -188,33 +197,33 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
         c0c = c0[..., None]
         b0 = np.sqrt(np.maximum(r2 - c0c * c0c, 0.0))
         wr = w * rgrid
-        for _ in range(8):
-            c = c0 + delta
-            cc = c[..., None]
-            b1 = np.sqrt(np.maximum(r2 - cc * cc, 0.0))
-            sa = np.sqrt(b1 * b1 + r2n)
-            f_d = n2m1 / (sa * b1 * (sa + b1))
-            f_s = (b0 * b1) * (cc * b0 + c0c * b1)
-            d = -c * np.sum(f_d * wr, axis=-1)
-            slope = (c + c0) * np.sum(wr / f_s, axis=-1)
-            # straight ray above the atmosphere: slope at the mid invariant
-            cm = c0 + 0.5 * delta
-            ta = np.sqrt(np.maximum(r_top * r_top - cm * cm, 0.0))
-            tb = np.sqrt(np.maximum(r_a * r_a - cm * cm, 0.0))
-            with np.errstate(invalid="ignore", divide="ignore"):
-                above = np.where(r_a > r_top, (r_a * r_a - r_top * r_top) / (ta * tb * (ta + tb)),
-                                 0.0)
-            slope = slope + above
-            new = np.where(slope > 0, -d / np.where(slope > 0, slope, 1.0), 0.0)
-            step = new - delta
-            delta = new
-            if np.all(np.abs(step) <= 1e-10 * np.abs(delta) + 1e-15):
-                break
+        with np.errstate(divide="ignore", invalid="ignore"):   # Z = 0: c = 0, lambda = 0
+            for _ in range(8):
+                c = c0 + delta
+                cc = c[..., None]
+                b1 = np.sqrt(np.maximum(r2 - cc * cc, 0.0))
+                sa = np.sqrt(b1 * b1 + r2n)
+                f_d = n2m1 / (sa * b1 * (sa + b1))
+                f_s = (b0 * b1) * (cc * b0 + c0c * b1)
+                d = -c * np.sum(f_d * wr, axis=-1)
+                slope = (c + c0) * np.sum(wr / f_s, axis=-1)
+                # straight ray above the atmosphere: slope at the mid invariant
+                cm = c0 + 0.5 * delta
+                ta = np.sqrt(np.maximum(r_top * r_top - cm * cm, 0.0))
+                tb = np.sqrt(np.maximum(r_a * r_a - cm * cm, 0.0))
+                above = np.where(r_a > r_top,
+                                 (r_a * r_a - r_top * r_top) / (ta * tb * (ta + tb)), 0.0)
+                slope = slope + above
+                new = np.where(slope > 0, -d / np.where(slope > 0, slope, 1.0), 0.0)
+                step = new - delta
+                delta = new
+                if not np.any(np.abs(step) > 1e-10 * np.abs(delta) + 1e-15):
+                    break
         # lambda = asin(c / (n_a r_a)) - asin(c0 / r_a), without cancellation
         ds = (delta - (n_a - 1.0) * c0) / (n_a * r_a)
         x = s_a + ds
-        lam = np.arcsin(ds * (2.0 * s_a + ds)
-                        / (x * np.sqrt(1.0 - s_a * s_a) + s_a * np.sqrt(1.0 - x * x)))
+        den = x * np.sqrt(1.0 - s_a * s_a) + s_a * np.sqrt(1.0 - x * x)
+        lam = np.arcsin(ds * (2.0 * s_a + ds) / np.where(den > 0, den, 1.0))
         z0 = np.arcsin((c0 + delta) / (n_g * r_g))
     lam = np.where(ok, lam, 0.0)
     if return_launch:
@@ -226,11 +235,11 @@ def trace_direct(zenith_rad, camera_height_m, ground_height_m, wavelength_nm=550
 # ray-trace tables for bulk look-ups
 # --------------------------------------------------------------------------------------
 TABLE_Z_MAX_DEG = 85.0
-TABLE_DZ_DEG = 0.5
+TABLE_DTAN = 0.1           # grid step in tan Z (0.1 = 5.7 deg at nadir, 0.04 deg at 85 deg)
 TABLE_HG_MIN_M = -500.0
 TABLE_HG_MAX_M = 9000.0
 TABLE_DHG_M = 100.0
-TABLE_N_INTERVALS = 200
+TABLE_N_INTERVALS = 12
 
 
 class RayTraceTable:
@@ -238,7 +247,7 @@ class RayTraceTable:
 
     The interpolated quantity is lambda / (tan Z (Ha - Hg)) (smooth, finite at Z = 0
     and where the ground nears the camera; it is the K of the closed-form models over
-    the height difference) on a regular grid: Z 0..85 deg in 0.5 deg steps, Hg from
+    the height difference) on a regular grid: tan Z from 0 to tan 85 deg in steps of 0.1, Hg from
     -500 m to min(9000 m, camera height) in 100 m steps.  Look-ups are pure index
     arithmetic (no search), so they run at tens of millions of points per second.
     Points outside the table (Z > 85 deg, Hg outside the range) are traced directly.
@@ -253,26 +262,34 @@ class RayTraceTable:
         self.hg0 = TABLE_HG_MIN_M
         self.dhg = (hg_max - TABLE_HG_MIN_M) / nh if hg_max > TABLE_HG_MIN_M else 1.0
         self.hg_max = hg_max
-        nz = int(round(TABLE_Z_MAX_DEG / TABLE_DZ_DEG))
-        self.dz = np.radians(TABLE_DZ_DEG)
         self.z_max = np.radians(TABLE_Z_MAX_DEG)
-        zdeg = np.linspace(0.0, TABLE_Z_MAX_DEG, nz + 1)
-        # Z = 0 has lambda = 0: its node is extrapolated from Z = dZ/2 and dZ (the
+        u_max = np.tan(self.z_max)
+        nz = int(np.ceil(u_max / TABLE_DTAN))
+        self.du = u_max / nz
+        u = self.du * np.arange(nz + 1)
+        # Z = 0 has lambda = 0: its node is extrapolated from tan Z = du/2 and du (the
         # interpolated quantity is even in Z), a tiny Z would lose digits
-        zdeg[0] = 0.5 * TABLE_DZ_DEG
-        zr = np.radians(zdeg)
+        u[0] = 0.5 * self.du
+        zr = np.arctan(u)
         hg = self.hg0 + self.dhg * np.arange(nh + 1)
         if self.camera_height_m <= TABLE_HG_MIN_M:
             self.k = np.zeros((nz + 1, nh + 1))
         else:
-            # the last node may be the camera height itself: trace it 20 m below (the
-            # interpolated quantity varies on the scale of the atmosphere, ~7 km)
-            dh = np.maximum(self.camera_height_m - hg, 20.0)
-            lam = trace_direct(zr[:, None], (self.camera_height_m - dh)[None, :] + dh,
-                               (self.camera_height_m - dh)[None, :], wavelength_nm,
-                               radius_m, n_int=TABLE_N_INTERVALS)
+            # the last node may be the camera height itself: its value is extrapolated
+            # linearly from traces 20 m and 40 m below the camera (the interpolated
+            # quantity varies on the scale of the atmosphere, ~7 km)
+            dh = self.camera_height_m - hg
+            top = dh < 20.0
+            dh = np.maximum(dh, 20.0)
+            hg_t = np.concatenate((self.camera_height_m - dh, [self.camera_height_m - 40.0]))
+            dh_t = np.concatenate((dh, [40.0]))
+            lam = trace_direct(zr[:, None], self.camera_height_m, hg_t[None, :],
+                               wavelength_nm, radius_m, n_int=TABLE_N_INTERVALS)
             # lambda / (tan Z (Ha - Hg)): finite where the ground nears the camera
-            self.k = lam / np.tan(zr)[:, None] / dh[None, :]      # (nz+1, nh+1)
+            kk = lam / np.tan(zr)[:, None] / dh_t[None, :]
+            self.k = kk[:, :-1]                                   # (nz+1, nh+1)
+            if top[-1]:
+                self.k[:, -1] = 2.0 * kk[:, -2] - kk[:, -1]
             self.k[0] = (4.0 * self.k[0] - self.k[1]) / 3.0
         self.nz, self.nh = nz, nh
         self._kflat = np.ascontiguousarray(self.k).ravel()
@@ -290,7 +307,8 @@ class RayTraceTable:
         z = np.asarray(zenith_rad, float)
         hg = np.asarray(ground_height_m, float)
         ha = self.camera_height_m if camera_height_m is None else camera_height_m
-        u = z * (1.0 / self.dz)
+        tz = np.tan(z)
+        u = tz * (1.0 / self.du)
         v = (hg - self.hg0) * (1.0 / self.dhg)
         i = np.clip(u.astype(np.intp), 0, self.nz - 1)
         j = np.clip(v.astype(np.intp), 0, max(self.nh - 1, 0))
@@ -308,7 +326,7 @@ class RayTraceTable:
             k0 = k00 + (k01 - k00) * fv
             k1 = k10 + (k11 - k10) * fv
             k = k0 + (k1 - k0) * fu
-        return k * np.tan(z) * (ha - hg)
+        return k * tz * (ha - hg)
 
     def angle(self, zenith_rad, ground_height_m, camera_height_m=None):
         """lambda (rad); ``camera_height_m`` (scalar or broadcast) defaults to the table's."""

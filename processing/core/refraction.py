@@ -50,7 +50,7 @@ def saastamoinen_k_urad(H_km, h_km):
     the aircraft, 2335 * p(11 km)/p0 = 2335 * 0.2234 = 521.6, and it has to be
     subtracted together with 82.2 (both multiplied by the decay 0.8540^(H-11)): so
     -0.854^(H-11) * (82.2 + 521/(H-h)), i.e. +521 inside the bracket.  With -521 the
-    formula gives e.g. 148 µrad instead of 93.5 µrad at H = 15 km (ray trace: 94).
+    formula gives e.g. 130 µrad instead of 93.5 µrad at H = 15 km (ray trace: 93.5).
     """
     H = np.asarray(H_km, dtype=float)
     h = np.asarray(h_km, dtype=float)
@@ -394,7 +394,8 @@ def _zenith_warning(name, zenith_rad, limit_deg, what):
 
 class KustinModel(RefractionModel):
     name = "kustin"
-    valid_range = "camera height Ha >= 70 km (orbital photography); seed eq. 1"
+    valid_range = ("camera height Ha >= 70 km (orbital photography), ground height <= 1 km, "
+                   "Z <= 45 deg; seed eq. 1")
 
     def angle(self, zenith_rad, camera_height_m, ground_height_m):
         ha = np.asarray(camera_height_m, float)
@@ -408,12 +409,19 @@ class KustinModel(RefractionModel):
         if np.any(ha < 70000.0):
             w.append("kustin: camera height %.1f km is below the 70 km the formula is made for "
                      "(orbital heights); use raytrace or ardc" % (ha.min() / 1000.0))
-        return w + _zenith_warning(self.name, zenith_rad, 85.0, "tan Z formula")
+        hg = _arr(ground_height_m)
+        if np.any(hg > 1000.0):
+            w.append("kustin: ground height %.2f km: exp(-0.1423 Hg) falls faster than the air "
+                     "density (lambda about 3 %% per km too small); use raytrace"
+                     % (hg.max() / 1000.0))
+        return w + _zenith_warning(self.name, zenith_rad, CLOSED_FORM_MAX_ZENITH_DEG,
+                                   "tan Z law, Earth curvature ignored")
 
 
 class SaastamoinenModel(RefractionModel):
     name = "saastamoinen"
-    valid_range = ("camera height H > 11 km (high-altitude form), ground height h < 11 km")
+    valid_range = ("camera height H > 11 km (high-altitude form), ground height h < 11 km, "
+                   "Z <= 45 deg")
 
     def angle(self, zenith_rad, camera_height_m, ground_height_m):
         ha = np.asarray(camera_height_m, float)
@@ -432,24 +440,33 @@ class SaastamoinenModel(RefractionModel):
                      "form does not hold there (use ardc or raytrace)" % (ha.min() / 1000.0))
         if np.any(hg >= 11000.0):
             w.append("saastamoinen: ground height above 11 km is outside the formula")
-        return w + _zenith_warning(self.name, zenith_rad, 85.0, "tan Z formula")
+        return w + _zenith_warning(self.name, zenith_rad, CLOSED_FORM_MAX_ZENITH_DEG,
+                                   "tan Z law, Earth curvature ignored")
 
 
-#: ARDC upper limit of the camera height (m).  The ARDC/Bertram K is a fit made for
-#: aircraft photography; against the ray trace through the 1976 atmosphere it stays
-#: within 1.5 % for 1..20 km (see tests/test_refraction.py) but it is a fit, not a
-#: model of the atmosphere, and its K decays too slowly above the stratosphere (at 100
-#: km it gives 22.7 µrad where the ray trace gives 23.5 µrad; at 30 km it is 2.7 % off).
+#: ARDC range.  The ARDC/Bertram K is a fit made for aircraft photography.  Against
+#: the ray trace through the 1976 atmosphere (tests/test_refraction.py) it is within 5 %
+#: only for camera heights of 5..20 km over a ground near sea level (5 % low at 5 km,
+#: +4.7 % at 10 km, < 1 % at 15..20 km): it is 13 % low at
+#: 3 km and 22 % low at 1 km (where Saastamoinen's low-altitude K = 13 (H-h)(1-0.02(2H+h))
+#: agrees with the trace to 2 %), its ground-height term -K(h) h/H is too small, so K is
+#: 7-8 % too high per 500 m of ground height, and above 20 km it decays too slowly.
+#: So: warn above 20 km and below 5 km, for ground above 0.5 km, and beyond 45 deg
+#: (near-vertical photography, the range of the tan Z form).
 ARDC_MAX_HEIGHT_M = 20000.0
-#: ARDC: "near-vertical" photography; beyond 45 deg the lambda = K tan Z form is more
-#: than ~1 % off the trace at low heights.
+ARDC_MIN_HEIGHT_M = 5000.0
+ARDC_MAX_GROUND_M = 500.0
 ARDC_MAX_ZENITH_DEG = 45.0
+#: the tan Z law of the closed forms: at orbital heights Earth curvature makes lambda
+#: grow faster than tan Z (at 600 km, 4 % at Z = 45 deg and 10 % at 60 deg)
+CLOSED_FORM_MAX_ZENITH_DEG = 45.0
 
 
 class ArdcModel(RefractionModel):
     name = "ardc"
-    valid_range = ("aircraft heights, camera height H <= 20 km, near-vertical photos "
-                   "(Z <= 45 deg); ARDC 1959 / Bertram")
+    valid_range = ("aircraft heights: camera height 5..20 km, ground height <= 0.5 km, "
+                   "near-vertical photos (Z <= 45 deg); ARDC 1959 / Bertram (outside: "
+                   "13 % low at 3 km, ground term 7-8 % per 500 m too high)")
 
     def angle(self, zenith_rad, camera_height_m, ground_height_m):
         ha = np.asarray(camera_height_m, float)
@@ -466,6 +483,14 @@ class ArdcModel(RefractionModel):
             w.append("ardc: camera height %.1f km is above the %g km aircraft heights the ARDC "
                      "model is made for; use raytrace" % (ha.max() / 1000.0,
                                                           ARDC_MAX_HEIGHT_M / 1000.0))
+        if np.any(ha < ARDC_MIN_HEIGHT_M):
+            w.append("ardc: camera height %.1f km is below 5 km, where the ARDC fit is low "
+                     "(13 %% at 3 km, 22 %% at 1 km against the ray trace); use raytrace"
+                     % (ha.min() / 1000.0))
+        hg = _arr(ground_height_m)
+        if np.any(hg > ARDC_MAX_GROUND_M):
+            w.append("ardc: ground height %.2f km: the ARDC ground-height term is approximate "
+                     "(K about 7 %% too high per 500 m); use raytrace" % (hg.max() / 1000.0))
         return w + _zenith_warning(self.name, zenith_rad, ARDC_MAX_ZENITH_DEG,
                                    "not near-vertical")
 

@@ -59,13 +59,14 @@ def genov_corrections(x1, y1, x2, y2, l1x, l1y, l2x, l2y, focal_length_mm, scale
     ΔRx = −(B/P)(x1·x2·λ2x/f + x1·y2·λ2y/f − f·λ1x)
     ΔRy = −(B/P)(y1·x2·λ2x/f + y1·y2·λ2y/f − f·λ1y)
     ΔRz = +(B/P)(x1·λ1x + x2·λ2x + y1·λ1y + y2·λ2y)
-    Image coordinates and f in mm, angles in rad, ``scale`` = B/P; mm·scale → m.
+    Image coordinates and f in mm, angles in rad, ``scale`` = B/P (scalar or per
+    point); mm·scale → m.
     """
     f = float(focal_length_mm)
-    k = -float(scale) * 1e-3
-    dx = k * (x1 * x2 * l2x / f + x1 * y2 * l2y / f - f * l1x)
-    dy = k * (y1 * x2 * l2x / f + y1 * y2 * l2y / f - f * l1y)
-    dz = float(scale) * 1e-3 * (x1 * l1x + x2 * l2x + y1 * l1y + y2 * l2y)
+    k = np.asarray(scale, float) * 1e-3
+    dx = -k * (x1 * x2 * l2x / f + x1 * y2 * l2y / f - f * l1x)
+    dy = -k * (y1 * x2 * l2x / f + y1 * y2 * l2y / f - f * l1y)
+    dz = k * (x1 * l1x + x2 * l2x + y1 * l1y + y2 * l2y)
     return dx, dy, dz
 
 

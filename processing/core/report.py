@@ -120,3 +120,90 @@ def standard_points_report(t, inputs, warnings=()):
     body += standard_points_section(t)
     body += "<h2>Height corrections</h2>" + standard_points_plot(t)
     return page("Standard points error budget", body)
+
+
+def _fmt(v, spec="{:.4f}"):
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    try:
+        return "—" if not np.isfinite(v) else spec.format(v)
+    except TypeError:
+        return str(v)
+
+
+STAT_ROWS = [("POINTS_IN", "points in"), ("POINTS_CORRECTED", "corrected"),
+             ("POINTS_REJECTED", "rejected"), ("RMS_D_EAST", "RMS d_east (m)"),
+             ("RMS_D_NORTH", "RMS d_north (m)"), ("RMS_D_UP", "RMS d_up (m)"),
+             ("MAX_D_3D", "max 3D correction (m)"),
+             ("MEAN_MISS_BEFORE", "mean miss distance before (m)"),
+             ("MEAN_MISS_AFTER", "mean miss distance after (m)"),
+             ("CHECK_POINTS", "check points"), ("RMSE_BEFORE", "check RMSE before (m, 3D)"),
+             ("RMSE_AFTER", "check RMSE after (m, 3D)")]
+
+
+def correction_plots(sample):
+    """The three plots of the main job: arrows of the horizontal corrections, the
+    histogram of d_up, the miss distance before and after."""
+    plt = pyplot()
+    out = []
+    n = sample["lon"].size
+    if n == 0:
+        return "<p>No corrected points: nothing to plot.</p>"
+    step = max(1, n // 2500)
+    fig, ax = plt.subplots(figsize=(7, 6))
+    lon, lat = sample["lon"][::step], sample["lat"][::step]
+    de, dn = sample["d_east"][::step], sample["d_north"][::step]
+    q = ax.quiver(lon, lat, de, dn, np.hypot(de, dn), cmap="viridis", angles="uv")
+    fig.colorbar(q, ax=ax, label="horizontal correction (m)")
+    ax.set_xlabel("longitude (°)")
+    ax.set_ylabel("latitude (°)")
+    ax.set_title("Horizontal corrections (arrows: direction; colour: size)")
+    ax.set_aspect(1.0 / max(np.cos(np.radians(float(np.mean(lat)))), 1e-3))
+    out.append(figure_to_img(fig, "map of horizontal corrections"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.hist(sample["d_up"], bins=60, color="#357")
+    ax.set_xlabel("d_up (m, correction of the height)")
+    ax.set_ylabel("points")
+    ax.set_title("Height corrections")
+    out.append(figure_to_img(fig, "histogram of d_up"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    hi = float(np.nanmax(np.concatenate([sample["miss_before"], sample["miss_after"]])))
+    bins = np.linspace(0, hi if hi > 0 else 1e-3, 60)
+    ax.hist(sample["miss_before"], bins=bins, alpha=.6, label="before", color="#d9a441")
+    ax.hist(sample["miss_after"], bins=bins, alpha=.6, label="after", color="#4a9a4a")
+    ax.set_xlabel("miss distance of the two rays (m)")
+    ax.set_ylabel("points")
+    ax.legend()
+    ax.set_title("Intersection residual before and after")
+    out.append(figure_to_img(fig, "miss distance before and after"))
+    return "".join(out)
+
+
+def correction_report(summary, pair_summaries, sample, inputs, warnings=(), errors=()):
+    """HTML page for stereorefraction:correctpoints.
+
+    ``summary``: overall results; ``pair_summaries``: {(left, right): results};
+    ``sample``: per-point arrays for the plots; ``inputs``: (name, value) pairs;
+    ``errors``: (reason, count) pairs of rejected features."""
+    body = "<h2>Inputs and models</h2>" + table(["parameter", "value"], inputs, ["l", "l"])
+    for w in warnings:
+        body += f"<p class='warn'>{esc(w)}</p>"
+    pairs = list(pair_summaries.items())
+    headers = ["statistic", "all pairs"] + [f"{a} / {b}" for (a, b), _ in pairs]
+    rows = []
+    for key, label in STAT_ROWS:
+        if key not in summary and not any(key in s for _, s in pairs):
+            continue
+        rows.append([label, _fmt(summary.get(key, float("nan")))]
+                    + [_fmt(s.get(key, float("nan"))) for _, s in pairs])
+    body += "<h2>Statistics</h2>" + table(headers, rows, ["l"] + [""] * (len(headers) - 1))
+    if errors:
+        body += "<h2>Rejected features</h2>" + table(["reason", "features"], errors, ["l", ""])
+    body += ("<p class='note'>d_east, d_north, d_up: the correction applied (corrected − "
+             "uncorrected) in the local East-North-Up frame at the point. Miss distance: "
+             "the length of the common perpendicular of the two rays (object-space "
+             "y-parallax).</p>")
+    body += "<h2>Plots</h2>" + correction_plots(sample)
+    return page("Stereo point correction report", body)

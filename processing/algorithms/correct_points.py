@@ -1,0 +1,505 @@
+"""stereorefraction:correctpoints — correct stereo points for refraction and distortion.
+
+Thin: reads features in chunks into arrays, calls ``core.correct.correct_pair`` per
+pair, writes features, reports progress and honours cancel.  The maths is in the core.
+"""
+import math
+import os
+from collections import Counter
+
+import numpy as np
+from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureRequest,
+                       QgsFeatureSink, QgsField, QgsFields, QgsGeometry, QgsPoint,
+                       QgsProcessing, QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
+                       QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
+                       QgsProcessingParameterField, QgsProcessingParameterFile,
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
+                       QgsProcessingParameterRasterLayer, QgsProcessingUtils, QgsWkbTypes)
+from qgis.PyQt.QtCore import QVariant
+
+from ..core import cameras, correct, geodesy, refraction
+from ..core.constants import RHO_ARCSEC
+from ..core.report import correction_report
+from ..core.stats import CorrectionStats
+from .base import StereoAlgorithm
+
+ADDED_FIELDS = ["d_east", "d_north", "d_up", "refr1_arcsec", "refr2_arcsec",
+                "dist1_arcsec", "dist2_arcsec", "zenith1_deg", "zenith2_deg",
+                "miss_before_m", "miss_after_m"]
+CHUNK = 20000
+
+
+class CorrectPointsAlgorithm(StereoAlgorithm):
+    INPUT = "INPUT"
+    CAMERAS = "CAMERAS"
+    LEFT_FIELD = "LEFT_FIELD"
+    RIGHT_FIELD = "RIGHT_FIELD"
+    X1_FIELD = "X1_FIELD"
+    Y1_FIELD = "Y1_FIELD"
+    X2_FIELD = "X2_FIELD"
+    Y2_FIELD = "Y2_FIELD"
+    Z_FIELD = "Z_FIELD"
+    DEM = "DEM"
+    GEOID_UNDULATION = "GEOID_UNDULATION"
+    REFRACTION_MODEL = "REFRACTION_MODEL"
+    WAVELENGTH = "WAVELENGTH"
+    ZENITH = "ZENITH"
+    DISTORTION = "DISTORTION"
+    EARTH_CURVATURE = "EARTH_CURVATURE"
+    METHOD = "METHOD"
+    CHECK_X_FIELD = "CHECK_X_FIELD"
+    CHECK_Y_FIELD = "CHECK_Y_FIELD"
+    CHECK_Z_FIELD = "CHECK_Z_FIELD"
+    OUTPUT = "OUTPUT"
+    ERRORS = "ERRORS"
+    REPORT = "REPORT"
+    RESULTS = ["POINTS_IN", "POINTS_CORRECTED", "POINTS_REJECTED", "RMS_D_EAST",
+               "RMS_D_NORTH", "RMS_D_UP", "MAX_D_3D", "RMSE_BEFORE", "RMSE_AFTER"]
+
+    HELP = (
+        "Corrects stereo-derived 3D points for atmospheric refraction, lens distortion "
+        "and (optionally) Earth curvature, per point, in geocentric (ECEF) geometry.<br>"
+        "<b>Input modes</b>: with X1..Y2 fields the measured image coordinates (mm) are "
+        "re-intersected; without them the uncorrected point is back-projected into both "
+        "photos.<br><b>Methods</b>: <i>rigorous</i> (default, trust it) turns each ray "
+        "toward nadir by its refraction angle and re-intersects, iterating the ground "
+        "point until it moves by less than 1 mm; <i>genov</i> applies Genov's published "
+        "linearization, which keeps the parallax fixed and underestimates the height "
+        "correction (by 1 + f²/b² in the normal case): use it only to compare with the "
+        "paper.<br>Rejected features go to ERRORS with a reason; POINTS_IN = "
+        "POINTS_CORRECTED + POINTS_REJECTED.")
+
+    def name(self):
+        return "correctpoints"
+
+    def displayName(self):
+        return self.tr("Correct stereo points for refraction and distortion")
+
+    def initAlgorithm(self, config=None):
+        num = QgsProcessingParameterNumber
+        self.addParameter(QgsProcessingParameterFeatureSource(
+            self.INPUT, self.tr("Stereo points"), [QgsProcessing.TypeVectorPoint]))
+        self.addParameter(QgsProcessingParameterFile(
+            self.CAMERAS, self.tr("Camera metadata (.json)"), extension="json"))
+        for name, label in ((self.LEFT_FIELD, "Left photo id field"),
+                            (self.RIGHT_FIELD, "Right photo id field")):
+            self.addParameter(QgsProcessingParameterField(
+                name, self.tr(label + " (optional when CAMERAS has one pair)"),
+                parentLayerParameterName=self.INPUT, optional=True))
+        for name, label in ((self.X1_FIELD, "x1"), (self.Y1_FIELD, "y1"),
+                            (self.X2_FIELD, "x2"), (self.Y2_FIELD, "y2")):
+            self.addParameter(QgsProcessingParameterField(
+                name, self.tr(f"Measured image coordinate {label} field (mm)"),
+                parentLayerParameterName=self.INPUT, type=QgsProcessingParameterField.Numeric,
+                optional=True))
+        self.addParameter(QgsProcessingParameterField(
+            self.Z_FIELD, self.tr("Height field (m) when the geometry has no Z"),
+            parentLayerParameterName=self.INPUT, type=QgsProcessingParameterField.Numeric,
+            optional=True))
+        self.addParameter(QgsProcessingParameterRasterLayer(
+            self.DEM, self.tr("DEM (m) for points without any Z"), optional=True))
+        self.addParameter(num(self.GEOID_UNDULATION, self.tr(
+            "Geoid undulation N (m), added to the layer's heights to make them ellipsoidal"),
+            num.Double, defaultValue=0.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.REFRACTION_MODEL, self.tr("Refraction model"), list(refraction.MODELS),
+            defaultValue="raytrace", usesStaticStrings=True))
+        self.addParameter(num(self.WAVELENGTH, self.tr("Wavelength for the ray trace (nm)"),
+                              num.Double, defaultValue=550.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.ZENITH, self.tr("Zenith angle"), list(correct.ZENITH_MODES),
+            defaultValue="geocentric", usesStaticStrings=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.DISTORTION, self.tr("Apply the cameras' lens distortion"), defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.EARTH_CURVATURE, self.tr(
+                "Input was intersected in a flat map frame: add the Earth-curvature correction"),
+            defaultValue=False))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.METHOD, self.tr("Method"), list(correct.METHODS), defaultValue="rigorous",
+            usesStaticStrings=True))
+        for name, label in ((self.CHECK_X_FIELD, "x"), (self.CHECK_Y_FIELD, "y"),
+                            (self.CHECK_Z_FIELD, "z")):
+            self.addParameter(QgsProcessingParameterField(
+                name, self.tr(f"Check point reference {label} field (layer CRS; z in m)"),
+                parentLayerParameterName=self.INPUT, type=QgsProcessingParameterField.Numeric,
+                optional=True))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT, self.tr("Corrected points"), QgsProcessing.TypeVectorPoint))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.ERRORS, self.tr("Rejected points"), QgsProcessing.TypeVectorAnyGeometry,
+            optional=True, createByDefault=True))
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.REPORT, self.tr("Report (HTML)"), self.tr("HTML files (*.html)"),
+            optional=True, createByDefault=False))
+        for key in self.RESULTS:
+            self.addOutput(QgsProcessingOutputNumber(key, key))
+
+    # ------------------------------------------------------------------ reading
+    def _field(self, parameters, name, context, fields):
+        value = self.parameterAsString(parameters, name, context)
+        if not value:
+            return None
+        index = fields.lookupField(value)
+        if index < 0:
+            raise QgsProcessingException(f"{name}: the layer has no field {value!r}")
+        return index
+
+    def _setup(self, parameters, context, feedback):
+        source = self.parameterAsSource(parameters, self.INPUT, context)
+        if source is None:
+            raise QgsProcessingException(self.invalidSourceError(parameters, self.INPUT))
+        crs = source.sourceCrs()
+        if not crs.isValid():
+            raise QgsProcessingException("INPUT: the layer has no CRS; set one (Layer "
+                                         "Properties > Source) before correcting")
+        path = self.parameterAsFile(parameters, self.CAMERAS, context)
+        if not path:
+            raise QgsProcessingException("CAMERAS: no camera metadata file given")
+        try:
+            cam_set = cameras.load_cameras(path)
+        except (cameras.CameraFileError, ValueError) as exc:
+            raise QgsProcessingException(f"CAMERAS: {exc}") from None
+        fields = source.fields()
+        idx = {name: self._field(parameters, name, context, fields) for name in (
+            self.LEFT_FIELD, self.RIGHT_FIELD, self.X1_FIELD, self.Y1_FIELD, self.X2_FIELD,
+            self.Y2_FIELD, self.Z_FIELD, self.CHECK_X_FIELD, self.CHECK_Y_FIELD,
+            self.CHECK_Z_FIELD)}
+        image_names = (self.X1_FIELD, self.Y1_FIELD, self.X2_FIELD, self.Y2_FIELD)
+        given = [n for n in image_names if idx[n] is not None]
+        if given and len(given) != 4:
+            missing = [n for n in image_names if idx[n] is None]
+            raise QgsProcessingException(
+                f"image coordinates: give all of X1_FIELD, Y1_FIELD, X2_FIELD, Y2_FIELD or "
+                f"none; missing {', '.join(missing)}")
+        check_names = (self.CHECK_X_FIELD, self.CHECK_Y_FIELD, self.CHECK_Z_FIELD)
+        check_given = [n for n in check_names if idx[n] is not None]
+        if check_given and len(check_given) != 3:
+            missing = [n for n in check_names if idx[n] is None]
+            raise QgsProcessingException(f"check points: give all three CHECK_*_FIELD; "
+                                         f"missing {', '.join(missing)}")
+        if (idx[self.LEFT_FIELD] is None) != (idx[self.RIGHT_FIELD] is None):
+            raise QgsProcessingException("LEFT_FIELD and RIGHT_FIELD go together: give both")
+        default_pair = None
+        if idx[self.LEFT_FIELD] is None:
+            if len(cam_set.pairs) != 1:
+                raise QgsProcessingException(
+                    f"LEFT_FIELD/RIGHT_FIELD: not given, and CAMERAS ({os.path.basename(path)}) "
+                    f"has {len(cam_set.pairs)} pairs; name the photos of each point or list "
+                    "exactly one pair")
+            default_pair = tuple(cam_set.pairs[0])
+        mode = "image" if given else "point"
+        has_z = QgsWkbTypes.hasZ(source.wkbType())
+        dem = self.parameterAsRasterLayer(parameters, self.DEM, context)
+        sampler = None
+        if dem is not None:
+            from ..core.dem import DemSampler
+
+            try:
+                sampler = DemSampler(dem.source())
+            except ValueError as exc:
+                raise QgsProcessingException(f"DEM: {exc}") from None
+        if mode == "point" and not has_z and idx[self.Z_FIELD] is None and sampler is None:
+            raise QgsProcessingException(
+                "INPUT: the points have no Z (geometry without Z, no Z_FIELD, no DEM) and no "
+                "image coordinates (X1_FIELD..Y2_FIELD): there is nothing to correct")
+        model_name = self.parameterAsEnumString(parameters, self.REFRACTION_MODEL, context)
+        wavelength = self.parameterAsDouble(parameters, self.WAVELENGTH, context)
+        if not wavelength > 0:
+            raise QgsProcessingException(f"WAVELENGTH (nm) must be > 0, got {wavelength:g}")
+        options = correct.Options(
+            model=refraction.get_model(model_name, wavelength_nm=wavelength),
+            zenith=self.parameterAsEnumString(parameters, self.ZENITH, context),
+            distortion=self.parameterAsBool(parameters, self.DISTORTION, context),
+            earth_curvature=self.parameterAsBool(parameters, self.EARTH_CURVATURE, context),
+            method=self.parameterAsEnumString(parameters, self.METHOD, context),
+            geoid_undulation_m=self.parameterAsDouble(parameters, self.GEOID_UNDULATION,
+                                                      context))
+        try:
+            transform = geodesy.CrsTransform(crs.toWkt(QgsCoordinateReferenceSystem.WKT2_2019))
+        except ValueError as exc:
+            raise QgsProcessingException(f"INPUT: CRS {crs.authid()}: {exc}") from None
+        return dict(source=source, cams=cam_set, path=path, idx=idx, mode=mode, has_z=has_z,
+                    sampler=sampler, options=options, transform=transform,
+                    default_pair=default_pair, model_name=model_name,
+                    check=bool(check_given))
+
+    # ------------------------------------------------------------------ running
+    def processAlgorithm(self, parameters, context, feedback):
+        s = self._setup(parameters, context, feedback)
+        source = s["source"]
+        out_fields = QgsProcessingUtils.combineFields(source.fields(), self._added_fields())
+        err_fields = QgsFields(source.fields())
+        err_fields.append(QgsField("error", QVariant.String))
+        wkb = QgsWkbTypes.addZ(QgsWkbTypes.Point)
+        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, out_fields, wkb,
+                                          source.sourceCrs())
+        if sink is None:
+            raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
+        err_sink, err_dest = self.parameterAsSink(parameters, self.ERRORS, context, err_fields,
+                                                  source.wkbType(), source.sourceCrs())
+        report = self.parameterAsFileOutput(parameters, self.REPORT, context)
+        finished = False
+        try:
+            stats, reasons, warnings = self._run(s, sink, err_sink, feedback)
+            finished = True
+        finally:
+            del sink, err_sink  # flush and close the files
+            if not finished:
+                self._remove_outputs([dest, err_dest, report])
+        results = {self.OUTPUT: dest}
+        if err_dest:
+            results[self.ERRORS] = err_dest
+        summary = stats.summary()
+        for key in self.RESULTS:
+            if key in summary:
+                results[key] = summary[key]
+        feedback.pushInfo(
+            f"{summary['POINTS_IN']} points in, {summary['POINTS_CORRECTED']} corrected, "
+            f"{summary['POINTS_REJECTED']} rejected; RMS correction E/N/U "
+            f"{summary['RMS_D_EAST']:.3f}/{summary['RMS_D_NORTH']:.3f}/"
+            f"{summary['RMS_D_UP']:.3f} m")
+        if "RMSE_BEFORE" in summary:
+            feedback.pushInfo(f"check points: RMSE before {summary['RMSE_BEFORE']:.3f} m, "
+                              f"after {summary['RMSE_AFTER']:.3f} m (3D)")
+        if report:
+            inputs = self._inputs_table(parameters, context, s)
+            with open(report, "w", encoding="utf-8") as handle:
+                handle.write(correction_report(summary, stats.pair_summaries(), stats.sample(),
+                                               inputs, warnings,
+                                               sorted(reasons.items(), key=lambda r: -r[1])))
+            results[self.REPORT] = report
+        return results
+
+    @staticmethod
+    def _remove_outputs(paths):
+        """A failed or cancelled run must leave nothing that looks complete."""
+        for dest in paths:
+            if not dest:
+                continue
+            path = str(dest).split("|")[0]
+            if os.path.isfile(path):
+                try:
+                    os.remove(path)
+                except OSError:
+                    pass
+
+    def _added_fields(self):
+        fields = QgsFields()
+        for name in ADDED_FIELDS:
+            fields.append(QgsField(name, QVariant.Double))
+        return fields
+
+    def _inputs_table(self, parameters, context, s):
+        o = s["options"]
+        return [("input", self.parameterAsSource(parameters, self.INPUT, context).sourceName()),
+                ("camera file", s["path"]), ("input mode", {
+                    "image": "measured image coordinates, re-intersected",
+                    "point": "uncorrected 3D points, back-projected"}[s["mode"]]),
+                ("refraction model", s["model_name"]), ("zenith angle", o.zenith),
+                ("lens distortion", "applied" if o.distortion else "ignored"),
+                ("Earth curvature", "corrected" if o.earth_curvature else "not corrected"),
+                ("method", o.method), ("geoid undulation N (m)", f"{o.geoid_undulation_m:g}")]
+
+    def _run(self, s, sink, err_sink, feedback):
+        source = s["source"]
+        total = source.featureCount()
+        stats = CorrectionStats(expected_points=max(total, 0))
+        reasons = Counter()
+        warned = set()
+        warnings = []
+        done = 0
+        request = QgsFeatureRequest()
+        chunk = []
+        for feature in source.getFeatures(request):
+            chunk.append(feature)
+            if len(chunk) >= CHUNK:
+                self._chunk(s, chunk, sink, err_sink, stats, reasons, warned, warnings,
+                            feedback)
+                done += len(chunk)
+                chunk = []
+                if feedback.isCanceled():
+                    raise QgsProcessingException("canceled: no output was kept")
+                if total > 0:
+                    feedback.setProgress(100.0 * done / total)
+        if chunk:
+            self._chunk(s, chunk, sink, err_sink, stats, reasons, warned, warnings, feedback)
+        if feedback.isCanceled():
+            raise QgsProcessingException("canceled: no output was kept")
+        return stats, reasons, warnings
+
+    def _chunk(self, s, features, sink, err_sink, stats, reasons, warned, warnings, feedback):
+        idx, cam_set, options = s["idx"], s["cams"], s["options"]
+        n = len(features)
+        reason = np.full(n, "", dtype=object)
+        xs = np.full(n, np.nan)
+        ys = np.full(n, np.nan)
+        zs = np.full(n, np.nan)
+        left = np.empty(n, dtype=object)
+        right = np.empty(n, dtype=object)
+        cols = {k: np.full(n, np.nan) for k in (
+            self.X1_FIELD, self.Y1_FIELD, self.X2_FIELD, self.Y2_FIELD, self.Z_FIELD,
+            self.CHECK_X_FIELD, self.CHECK_Y_FIELD, self.CHECK_Z_FIELD)}
+        for i, f in enumerate(features):
+            attrs = f.attributes()
+            geom = f.geometry()
+            if geom.isNull() or geom.isEmpty():
+                reason[i] = "null geometry"
+            else:
+                p = geom.constGet()
+                if QgsWkbTypes.isMultiType(geom.wkbType()):
+                    if p.numGeometries() != 1:
+                        reason[i] = f"multipoint with {p.numGeometries()} parts"
+                        continue
+                    p = p.geometryN(0)
+                xs[i], ys[i] = p.x(), p.y()
+                if s["has_z"]:
+                    zs[i] = p.z()
+            for key, j in ((k, idx[k]) for k in cols):
+                if j is not None:
+                    v = attrs[j]
+                    try:
+                        cols[key][i] = float(v) if v is not None else math.nan
+                    except (TypeError, ValueError):
+                        cols[key][i] = math.nan
+            if s["default_pair"] is None:
+                left[i] = attrs[idx[self.LEFT_FIELD]]
+                right[i] = attrs[idx[self.RIGHT_FIELD]]
+        if s["default_pair"] is not None:
+            left[:] = s["default_pair"][0]
+            right[:] = s["default_pair"][1]
+
+        # heights: geometry Z, then Z_FIELD, then DEM; + N to make them ellipsoidal
+        z = np.where(np.isfinite(zs), zs, cols[self.Z_FIELD])
+        lon, lat, _ = s["transform"].to_geodetic(xs, ys, np.zeros(n))
+        if s["sampler"] is not None:
+            missing = ~np.isfinite(z) & np.isfinite(lon)
+            if np.any(missing):
+                z[missing] = s["sampler"].sample(lon[missing], lat[missing])
+        if s["mode"] == "point":
+            reason[(reason == "") & ~np.isfinite(z)] = (
+                "no Z: no geometry Z, Z_FIELD empty and no DEM height here")
+        reason[(reason == "") & ~np.isfinite(lon)] = "coordinates cannot be transformed to WGS84"
+        und = options.geoid_undulation_m
+        # the layer's CRS may be 3D (height transformed too) or 2D (height passed on)
+        lon3, lat3, h3 = s["transform"].to_geodetic(xs, ys, np.where(np.isfinite(z), z, 0.0))
+        h_ell = np.where(np.isfinite(z), h3 + und, np.nan)
+        have_z = np.isfinite(h_ell)
+        ecef_in = geodesy.geodetic_to_ecef(lon3, lat3, np.where(have_z, h_ell, 0.0))
+
+        out = {k: np.full(n, np.nan) for k in ADDED_FIELDS}
+        after = np.full((n, 3), np.nan)
+        before_stat = np.full((n, 3), np.nan)
+        counted = np.zeros(n, bool)
+        keys = np.array([f"{a}\x00{b}" if a is not None and b is not None else ""
+                         for a, b in zip(left, right)], dtype=object)
+        for key in sorted(set(keys[reason == ""])):
+            sel = np.flatnonzero((reason == "") & (keys == key))
+            a, b = key.split("\x00") if key else (None, None)
+            pair = (a, b)
+            bad = None
+            if not key:
+                bad = "photo id is NULL in LEFT_FIELD/RIGHT_FIELD"
+            elif a not in cam_set.photos:
+                bad = (f"unknown photo id {a!r} (LEFT_FIELD); the camera file has "
+                       f"{', '.join(sorted(cam_set.photos)) or 'no photos'}")
+            elif b not in cam_set.photos:
+                bad = (f"unknown photo id {b!r} (RIGHT_FIELD); the camera file has "
+                       f"{', '.join(sorted(cam_set.photos)) or 'no photos'}")
+            elif a == b:
+                bad = f"left and right photo are the same ({a!r})"
+            if bad:
+                reason[sel] = bad
+                continue
+            counted[sel] = True
+            pl, pr = cam_set.photos[a], cam_set.photos[b]
+            if s["mode"] == "image":
+                res = correct.correct_pair(
+                    pl, pr, cam_set.camera_of(pl), cam_set.camera_of(pr), options,
+                    image=(cols[self.X1_FIELD][sel], cols[self.Y1_FIELD][sel],
+                           cols[self.X2_FIELD][sel], cols[self.Y2_FIELD][sel]))
+            else:
+                res = correct.correct_pair(pl, pr, cam_set.camera_of(pl), cam_set.camera_of(pr),
+                                           options, points_ecef=ecef_in[sel])
+            self._warn_model(s, pair, pl, pr, res, warned, warnings, feedback)
+            if res["outside_table"] and ("table", pair) not in warned:
+                warned.add(("table", pair))
+                msg = (f"pair {a}/{b}: {res['outside_table']} image points lie beyond the "
+                       "radial distortion table; Δr was extrapolated linearly")
+                warnings.append(msg)
+                feedback.pushWarning(msg)
+            reason[sel] = np.where(res["ok"], "", res["reason"])
+            ok = res["ok"]
+            okx = sel[ok]
+            after[okx] = res["after"][ok]
+            before = np.where(have_z[sel][:, None], ecef_in[sel], res["before"])
+            before_stat[okx] = before[ok]
+            out["d_east"][okx], out["d_north"][okx], out["d_up"][okx] = res["d_enu"][ok].T
+            for key, src, k in (("refr1_arcsec", "refr1", RHO_ARCSEC),
+                                ("refr2_arcsec", "refr2", RHO_ARCSEC),
+                                ("dist1_arcsec", "dist1", RHO_ARCSEC),
+                                ("dist2_arcsec", "dist2", RHO_ARCSEC),
+                                ("zenith1_deg", "zenith1", 180 / math.pi),
+                                ("zenith2_deg", "zenith2", 180 / math.pi),
+                                ("miss_before_m", "miss_before", 1.0),
+                                ("miss_after_m", "miss_after", 1.0)):
+                out[key][okx] = res[src][ok] * k
+            err_b = err_a = None
+            if s["check"]:
+                cx, cy, cz = (cols[k][okx] for k in (
+                    self.CHECK_X_FIELD, self.CHECK_Y_FIELD, self.CHECK_Z_FIELD))
+                has = np.isfinite(cx) & np.isfinite(cy) & np.isfinite(cz)
+                if np.any(has):
+                    clon, clat, ch = s["transform"].to_geodetic(cx[has], cy[has], cz[has])
+                    check = geodesy.geodetic_to_ecef(clon, clat, ch + und)
+                    err_b = np.linalg.norm(before_stat[okx][has] - check, axis=1)
+                    err_a = np.linalg.norm(after[okx][has] - check, axis=1)
+            alon, alat, _ = geodesy.ecef_to_geodetic(after[okx]) if okx.size else (
+                np.zeros(0), np.zeros(0), None)
+            stats.add(pair, sel.size, res["d_enu"][ok], res["miss_before"][ok],
+                      res["miss_after"][ok], alon, alat, err_b, err_a)
+
+        # features rejected before they reached a pair's maths
+        stats.add_rejected(None, int(np.count_nonzero(~counted)))
+
+        # write: corrected points back in the layer CRS and height system
+        ok_all = reason == ""
+        lon_a, lat_a, h_a = geodesy.ecef_to_geodetic(np.where(ok_all[:, None], after, 0.0))
+        ox, oy, oz = s["transform"].from_geodetic(lon_a, lat_a, h_a)
+        oz = oz - options.geoid_undulation_m
+        good_features = []
+        bad_features = []
+        for i, f in enumerate(features):
+            if ok_all[i]:
+                g = QgsFeature(f.id())
+                g.setAttributes(f.attributes() + [float(out[k][i]) for k in ADDED_FIELDS])
+                g.setGeometry(QgsGeometry(QgsPoint(float(ox[i]), float(oy[i]), float(oz[i]))))
+                good_features.append(g)
+            else:
+                reasons[str(reason[i]).split(" (")[0]] += 1
+                if err_sink is not None:
+                    e = QgsFeature(f)
+                    e.setAttributes(f.attributes() + [str(reason[i])])
+                    bad_features.append(e)
+        if good_features and not sink.addFeatures(good_features, QgsFeatureSink.FastInsert):
+            raise QgsProcessingException(f"OUTPUT: writing failed: {sink.lastError()}")
+        if bad_features and not err_sink.addFeatures(bad_features, QgsFeatureSink.FastInsert):
+            raise QgsProcessingException(f"ERRORS: writing failed: {err_sink.lastError()}")
+
+    def _warn_model(self, s, pair, pl, pr, res, warned, warnings, feedback):
+        if pair in warned:
+            return
+        warned.add(pair)
+        model = s["options"].model
+        ok = res["ok"]
+        if not np.any(ok):
+            return
+        for photo, zk in ((pl, "zenith1"), (pr, "zenith2")):
+            _, _, hg = geodesy.ecef_to_geodetic(res["after"][ok])
+            und = s["options"].geoid_undulation_m
+            for w in model.validity_warnings(photo.h_m - und, hg - und, res[zk][ok]):
+                msg = f"photo {photo.id}: {w}"
+                if msg not in warnings:
+                    warnings.append(msg)
+                    feedback.pushWarning(msg)

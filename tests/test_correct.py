@@ -252,9 +252,14 @@ def test_bad_points_are_rejected_with_reasons():
 
 def test_nearly_parallel_rays_are_rejected():
     cam, left, right, base = make_pair(250000.0, distortion=None, tilt=((0, 0, 0), (0, 0, 0)))
-    one = np.array([20.0])
+    # the right ray made parallel (in ECEF) to the left one, then nudged by 0.01 mm
+    d1 = left.r_image_to_ecef @ np.array([20.0, 20.0, -cam.focal_length_mm])
+    v2 = d1 @ right.r_image_to_ecef
+    x2 = -cam.focal_length_mm * v2[0] / v2[2] - 0.01
+    y2 = -cam.focal_length_mm * v2[1] / v2[2]
     res = correct.correct_pair(left, right, cam, cam, options(),
-                               image=(one, one, one - 0.05, one))
+                               image=(np.array([20.0]), np.array([20.0]), np.array([x2]),
+                                      np.array([y2])))
     assert not res["ok"][0]
     assert "nearly parallel" in res["reason"][0] and "ill-conditioned" in res["reason"][0]
 

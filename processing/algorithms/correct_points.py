@@ -329,7 +329,13 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
             raise QgsProcessingException("canceled: no output was kept")
         return stats, reasons, warnings
 
-    def _chunk(self, s, features, sink, err_sink, stats, reasons, warned, warnings, feedback):
+    def _chunk(self, *args):
+        # NaN coordinates of rejected features must not spray numpy warnings
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            self._chunk_arrays(*args)
+
+    def _chunk_arrays(self, s, features, sink, err_sink, stats, reasons, warned, warnings,
+                      feedback):
         idx, cam_set, options = s["idx"], s["cams"], s["options"]
         n = len(features)
         reason = np.full(n, "", dtype=object)

@@ -1,0 +1,288 @@
+"""stereorefraction:correctpoints inside QGIS (offscreen) and through qgis_process.
+
+The test data come from the simulator core (truth traced to the images); the layers
+are written here with the QGIS API.
+"""
+import json
+import math
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def sim():
+    from stereo_refraction.processing.core import simulate
+
+    return simulate.simulate_pair("metric_camera", center_lon=13.4, center_lat=52.5,
+                                  grid=9, tilt_deg=0.5, seed=1)
+
+
+def write_cameras(sim, path):
+    from stereo_refraction.processing.core import cameras
+
+    cameras.dump_cameras(str(path), {sim["camera"].name: sim["camera"]}, sim["photos"],
+                         [list(p) for p in sim["pairs"]])
+    return str(path)
+
+
+def make_layer(sim, path, crs="EPSG:4326", with_image=True, with_z=True, extra=None):
+    """A GPKG of the simulated points in ``crs`` (heights ellipsoidal), with photo ids,
+    image coordinates and the truth as check fields.  ``extra(i, attrs, geom)`` may
+    spoil a feature."""
+    from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
+                           QgsField, QgsGeometry, QgsPoint, QgsProject, QgsVectorFileWriter,
+                           QgsVectorLayer)
+    from qgis.PyQt.QtCore import QVariant
+
+    geom_type = "PointZ" if with_z else "Point"
+    layer = QgsVectorLayer(f"{geom_type}?crs={crs}" if crs else geom_type, "pts", "memory")
+    fields = [QgsField("name", QVariant.String), QgsField("left", QVariant.String),
+              QgsField("right", QVariant.String)]
+    if with_image:
+        fields += [QgsField(k, QVariant.Double) for k in ("x1", "y1", "x2", "y2")]
+    fields += [QgsField(k, QVariant.Double) for k in ("x_ref", "y_ref", "z_ref", "h")]
+    layer.dataProvider().addAttributes(fields)
+    layer.updateFields()
+    to = QgsCoordinateTransform(QgsCoordinateReferenceSystem("EPSG:4326"),
+                                QgsCoordinateReferenceSystem(crs or "EPSG:4326"),
+                                QgsProject.instance())
+    feats = []
+    for i in range(sim["n_points"]):
+        p = to.transform(float(sim["lon"][i]), float(sim["lat"][i]))
+        r = to.transform(float(sim["lon_ref"][i]), float(sim["lat_ref"][i]))
+        attrs = [f"p{i}", "L", "R"]
+        if with_image:
+            attrs += [float(sim[k][i]) for k in ("x1", "y1", "x2", "y2")]
+        attrs += [r.x(), r.y(), float(sim["h_ref"][i]), float(sim["h"][i])]
+        geom = QgsGeometry(QgsPoint(p.x(), p.y(), float(sim["h"][i])) if with_z
+                           else QgsPoint(p.x(), p.y()))
+        if extra:
+            attrs, geom = extra(i, attrs, geom)
+        f = QgsFeature(layer.fields())
+        f.setAttributes(attrs)
+        f.setGeometry(geom)
+        feats.append(f)
+    layer.dataProvider().addFeatures(feats)
+    opts = QgsVectorFileWriter.SaveVectorOptions()
+    opts.driverName = "GPKG"
+    err = QgsVectorFileWriter.writeAsVectorFormatV2(
+        layer, str(path), QgsProject.instance().transformContext(), opts)
+    assert err[0] == QgsVectorFileWriter.NoError, err
+    return str(path)
+
+
+def run(params):
+    import processing
+    from qgis.core import QgsProcessingContext, QgsProcessingFeedback
+
+    feedback = QgsProcessingFeedback()
+    return processing.run("stereorefraction:correctpoints", params,
+                          context=QgsProcessingContext(), feedback=feedback)
+
+
+def base_params(tmp_path, layer, cams, image=True):
+    p = {"INPUT": layer, "CAMERAS": cams, "LEFT_FIELD": "left", "RIGHT_FIELD": "right",
+         "CHECK_X_FIELD": "x_ref", "CHECK_Y_FIELD": "y_ref", "CHECK_Z_FIELD": "z_ref",
+         "OUTPUT": str(tmp_path / "out.gpkg"), "ERRORS": str(tmp_path / "err.gpkg")}
+    if image:
+        p.update({"X1_FIELD": "x1", "Y1_FIELD": "y1", "X2_FIELD": "x2", "Y2_FIELD": "y2"})
+    return p
+
+
+def truth_error(sim, layer_path):
+    """3D error (m) of a corrected layer against the simulator's truth, by name."""
+    from qgis.core import QgsVectorLayer
+
+    from stereo_refraction.processing.core import geodesy
+
+    layer = QgsVectorLayer(layer_path, "o", "ogr")
+    assert layer.isValid()
+    out = []
+    for f in layer.getFeatures():
+        i = int(f["name"][1:])
+        p = f.geometry().constGet()
+        got = geodesy.geodetic_to_ecef(p.x(), p.y(), p.z())
+        out.append(np.linalg.norm(got - sim["ecef_ref"][i]))
+    return np.array(out), layer
+
+
+@pytest.mark.parametrize("image", [True, False], ids=["image-mode", "point-mode"])
+def test_correctpoints_recovers_truth(qgis_app, tmp_path, sim, image):
+    layer = make_layer(sim, tmp_path / "in.gpkg", with_image=image)
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    params = base_params(tmp_path, layer, cams, image)
+    params["REPORT"] = str(tmp_path / "report.html")
+    res = run(params)
+    n = sim["n_points"]
+    assert res["POINTS_IN"] == n == res["POINTS_CORRECTED"] + res["POINTS_REJECTED"]
+    assert res["POINTS_REJECTED"] == 0
+    err, out = truth_error(sim, res["OUTPUT"])
+    assert len(err) == n
+    assert err.max() < 0.02
+    # RMSE_BEFORE is the layer's real error
+    assert res["RMSE_BEFORE"] == pytest.approx(sim["rmse_uncorrected_m"], rel=1e-3)
+    assert res["RMSE_AFTER"] < 0.02 < res["RMSE_BEFORE"]
+    names = [f.name() for f in out.fields()]
+    for k in ("name", "left", "x_ref", "d_east", "d_north", "d_up", "refr1_arcsec",
+              "refr2_arcsec", "dist1_arcsec", "dist2_arcsec", "zenith1_deg", "zenith2_deg",
+              "miss_before_m", "miss_after_m"):
+        assert k in names
+    f = next(out.getFeatures())
+    assert f["refr1_arcsec"] > 0 and f["zenith1_deg"] > 0 and f["d_up"] < 0
+    assert out.wkbType() in (1001, -2147483647)  # PointZ / Point25D
+    html = (tmp_path / "report.html").read_text(encoding="utf-8")
+    assert html.count("data:image/png;base64") == 3
+
+
+def test_projected_crs_and_genov_method(qgis_app, tmp_path, sim):
+    layer = make_layer(sim, tmp_path / "utm.gpkg", crs="EPSG:32633")
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    rig = run(base_params(tmp_path, layer, cams))
+    assert rig["RMSE_AFTER"] < 0.02
+    params = base_params(tmp_path, layer, cams)
+    params.update(METHOD="genov", OUTPUT=str(tmp_path / "g.gpkg"), ERRORS=str(tmp_path / "ge.gpkg"))
+    gen = run(params)
+    # the published linearization leaves most of the error in place
+    assert gen["RMSE_AFTER"] > 0.3 * gen["RMSE_BEFORE"]
+
+
+def test_bad_features_go_to_errors_with_reasons(qgis_app, tmp_path, sim):
+    from qgis.core import QgsGeometry, QgsVectorLayer
+
+    def spoil(i, attrs, geom):
+        if i == 0:
+            attrs[1] = "NOPE"                      # unknown photo id
+        elif i == 1:
+            attrs[3] = None                        # missing x1
+        elif i == 2:
+            geom = QgsGeometry()                   # null geometry
+        elif i == 3:
+            attrs[5] = 400.0                       # x2 outside the 230 mm format
+        elif i == 4:
+            attrs[3], attrs[5] = -100.0, 100.0     # rays meet behind the cameras
+        return attrs, geom
+
+    layer = make_layer(sim, tmp_path / "bad.gpkg", extra=spoil)
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    res = run(base_params(tmp_path, layer, cams))
+    n = sim["n_points"]
+    assert res["POINTS_IN"] == n
+    assert res["POINTS_REJECTED"] == 5
+    assert res["POINTS_CORRECTED"] + res["POINTS_REJECTED"] == n
+    errors = QgsVectorLayer(res["ERRORS"], "e", "ogr")
+    reasons = {f["name"]: f["error"] for f in errors.getFeatures()}
+    assert "unknown photo id 'NOPE'" in reasons["p0"]
+    assert "X1" in reasons["p1"]
+    assert "null geometry" in reasons["p2"]
+    assert "outside the camera format" in reasons["p3"]
+    assert "behind" in reasons["p4"]
+    assert QgsVectorLayer(res["OUTPUT"], "o", "ogr").featureCount() == n - 5
+
+
+def test_point_mode_without_any_z_stops_with_a_message(qgis_app, tmp_path, sim):
+    from qgis.core import QgsProcessingException
+
+    layer = make_layer(sim, tmp_path / "noz.gpkg", with_image=False, with_z=False)
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    with pytest.raises(QgsProcessingException, match="no Z"):
+        run(base_params(tmp_path, layer, cams, image=False))
+    assert not (tmp_path / "out.gpkg").exists()
+    # with Z_FIELD it works
+    params = base_params(tmp_path, layer, cams, image=False)
+    params["Z_FIELD"] = "h"
+    assert run(params)["RMSE_AFTER"] < 0.02
+
+
+def test_dem_heights_for_points_without_z(qgis_app, tmp_path, sim):
+    from osgeo import gdal, osr
+
+    dem = str(tmp_path / "flat.tif")
+    ds = gdal.GetDriverByName("GTiff").Create(dem, 200, 200, 1, gdal.GDT_Float32)
+    ds.SetGeoTransform((12.0, 0.015, 0, 53.9, 0, -0.015))
+    srs = osr.SpatialReference()
+    srs.ImportFromEPSG(4326)
+    ds.SetProjection(srs.ExportToWkt())
+    ds.GetRasterBand(1).Fill(float(np.mean(sim["h"])))
+    ds = None
+    layer = make_layer(sim, tmp_path / "noz.gpkg", with_image=False, with_z=False)
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    params = base_params(tmp_path, layer, cams, image=False)
+    params["DEM"] = dem
+    res = run(params)
+    assert res["POINTS_CORRECTED"] == sim["n_points"]
+
+
+@pytest.mark.parametrize("content,match", [
+    (None, "file not found"),
+    ("{ not json", "line 1 column"),
+    ('{"format": "stereo-refraction/cameras/1", "cameras": {}, "photos": '
+     '{"L": {"camera": "RMK", "position": [0, 0, 1], "omega_deg": 0, "phi_deg": 0, '
+     '"kappa_deg": 0}}}', 'photos.L.camera: unknown camera "RMK"'),
+])
+def test_bad_camera_file_names_the_problem(qgis_app, tmp_path, sim, content, match):
+    from qgis.core import QgsProcessingException
+
+    layer = make_layer(sim, tmp_path / "in.gpkg")
+    cams = tmp_path / "cams.json"
+    if content is not None:
+        cams.write_text(content)
+    with pytest.raises(QgsProcessingException, match=match.replace("(", r"\(")):
+        run(base_params(tmp_path, layer, str(cams)))
+    assert not (tmp_path / "out.gpkg").exists()
+
+
+def test_layer_without_crs_stops(qgis_app, tmp_path, sim):
+    from qgis.core import QgsProcessingException, QgsVectorLayer
+
+    layer = QgsVectorLayer("PointZ?crs=", "nocrs", "memory")
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    with pytest.raises(QgsProcessingException, match="no CRS"):
+        run({"INPUT": layer, "CAMERAS": cams, "OUTPUT": "memory:"})
+
+
+def qgis_process(*args, home):
+    env = dict(os.environ, HOME=str(home), QT_QPA_PLATFORM="offscreen")
+    plugins = home / "plugins"
+    plugins.mkdir(exist_ok=True)
+    if not (plugins / "stereo_refraction").exists():
+        (plugins / "stereo_refraction").symlink_to(ROOT)
+    env["QGIS_PLUGINPATH"] = str(plugins)
+    subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
+                   env=env, capture_output=True, timeout=120)
+    return subprocess.run(["/usr/bin/qgis_process.bin", *args], env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_qgis_process_end_to_end(qgis_app, tmp_path, sim):
+    layer = make_layer(sim, tmp_path / "in.gpkg")
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    out, err = tmp_path / "qp_out.gpkg", tmp_path / "qp_err.gpkg"
+    proc = qgis_process("run", "stereorefraction:correctpoints", "--json", "--",
+                        f"INPUT={layer}", f"CAMERAS={cams}", "X1_FIELD=x1", "Y1_FIELD=y1",
+                        "X2_FIELD=x2", "Y2_FIELD=y2", "CHECK_X_FIELD=x_ref",
+                        "CHECK_Y_FIELD=y_ref", "CHECK_Z_FIELD=z_ref",
+                        "REFRACTION_MODEL=raytrace", f"OUTPUT={out}", f"ERRORS={err}",
+                        home=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads(proc.stdout)["results"]
+    assert results["POINTS_IN"] == sim["n_points"]
+    assert results["RMSE_AFTER"] < 0.02
+    assert math.isclose(results["RMSE_BEFORE"], sim["rmse_uncorrected_m"], rel_tol=1e-3)
+    errs, _ = truth_error(sim, str(out))
+    assert errs.max() < 0.02
+
+
+def test_qgis_process_bad_camera_file_fails_cleanly(qgis_app, tmp_path, sim):
+    layer = make_layer(sim, tmp_path / "in.gpkg")
+    out = tmp_path / "qp_out.gpkg"
+    proc = qgis_process("run", "stereorefraction:correctpoints", "--",
+                        f"INPUT={layer}", f"CAMERAS={tmp_path / 'missing.json'}",
+                        f"OUTPUT={out}", home=tmp_path)
+    assert proc.returncode != 0
+    assert "missing.json" in proc.stdout + proc.stderr
+    assert not out.exists()

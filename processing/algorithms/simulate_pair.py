@@ -1,0 +1,259 @@
+"""stereorefraction:simulatepair — a synthetic stereo pair with known truth."""
+from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink, QgsField,
+                       QgsFields, QgsGeometry, QgsPoint, QgsProcessing,
+                       QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterBoolean, QgsProcessingParameterCrs,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
+                       QgsProcessingParameterRasterLayer, QgsWkbTypes)
+from qgis.PyQt.QtCore import QVariant
+
+from ..core import geodesy, refraction, simulate
+from ..core.dem import DemSampler
+from .base import StereoAlgorithm
+
+MISSION_KEYS = list(simulate.MISSIONS)
+FIELDS = ["left", "right", "x1", "y1", "x2", "y2", "x_ref", "y_ref", "z_ref"]
+CHUNK = 5000
+
+
+class SimulatePairAlgorithm(StereoAlgorithm):
+    MISSION = "MISSION"
+    CENTER_LON = "CENTER_LON"
+    CENTER_LAT = "CENTER_LAT"
+    OVERLAP = "OVERLAP"
+    GRID = "GRID"
+    GROUND_HEIGHT = "GROUND_HEIGHT"
+    DEM = "DEM"
+    NOISE_UM = "NOISE_UM"
+    TILT_DEG = "TILT_DEG"
+    SEED = "SEED"
+    REFRACTION_MODEL = "REFRACTION_MODEL"
+    DISTORTION = "DISTORTION"
+    FLIGHT_AZIMUTH = "FLIGHT_AZIMUTH"
+    OUTPUT_CRS = "OUTPUT_CRS"
+    POINTS = "POINTS"
+    CAMERAS = "CAMERAS"
+    N_POINTS = "N_POINTS"
+    N_DROPPED = "N_DROPPED"
+    RMSE_UNCORRECTED = "RMSE_UNCORRECTED"
+
+    HELP = (
+        "<p>A synthetic stereo pair with known truth: the project's demo data and its "
+        "end-to-end test.</p>"
+        "<p>Ground points on a GRID × GRID regular grid (90 % of the stereo overlap, in "
+        "the local East-North-Up frame at the centre) at GROUND_HEIGHT or on the DEM are "
+        "imaged by the two photos of the MISSION preset (projection centres ±B/2 along "
+        "the flight line, B = (1 − OVERLAP)·format·H/f). Each ray is traced through the "
+        "US Standard Atmosphere 1976 (REFRACTION_MODEL = raytrace: a direct trace, not "
+        "the corrector's table) and arrives turned away from nadir by the refraction "
+        "angle λ; the lens distortion of the preset camera is applied (DISTORTION) and "
+        "Gaussian noise of NOISE_UM µm is added. Points that fall outside the format of "
+        "either photo are dropped (the log says how many).</p>"
+        "<p>POINTS holds the points as uncorrected software intersects them (straight "
+        "rays from the measured coordinates, no distortion removal, no refraction), with "
+        "the measured image coordinates x1, y1, x2, y2 (mm), the photo ids (left = L, "
+        "right = R) and the truth x_ref, y_ref, z_ref, all in OUTPUT_CRS (Z: "
+        "ellipsoidal height for a geographic CRS). CAMERAS is the camera metadata file "
+        "of the pair. Feed both to <i>Correct stereo points</i> to check the correction; "
+        "RMSE_UNCORRECTED is the 3D error (m) before it.</p>"
+        "<p>Presets: genov (f 200 mm, 1:1 200 000, H 240 km, radial table), "
+        "metric_camera (Spacelab 1983, f 305 mm, 230 mm, 250 km, radial table), kh9 "
+        "(f 305 mm, 230×460 mm, 170 km, Brown/OpenCV), aerial (f 153 mm, 230 mm, 3 km, "
+        "Australis photogrammetric). Heights are ellipsoidal; the camera flies at the "
+        "mission height whatever the ground height.</p>")
+
+    def name(self):
+        return "simulatepair"
+
+    def displayName(self):
+        return self.tr("Simulate a stereo pair")
+
+    def _add(self, param, help_text):
+        param.setHelp(self.tr(help_text))
+        self.addParameter(param)
+
+    def initAlgorithm(self, config=None):
+        num = QgsProcessingParameterNumber
+        self._add(QgsProcessingParameterEnum(
+            self.MISSION, self.tr("Mission (camera and height preset)"), MISSION_KEYS,
+            defaultValue="genov", usesStaticStrings=True),
+            "genov: f 200 mm, 1:1 200 000 (240 km); metric_camera: Spacelab 1983, f 305 mm, "
+            "230 mm, 250 km; kh9: f 305 mm, 230×460 mm, 170 km; aerial: f 153 mm, 230 mm, "
+            "3 km. Each preset camera has a lens distortion of a few µm.")
+        self._add(num(self.CENTER_LON, self.tr("Centre longitude (degrees, WGS84)"),
+                      num.Double, defaultValue=13.4),
+                  "Longitude of the centre of the stereo model (the midpoint of the nadir "
+                  "points).")
+        self._add(num(self.CENTER_LAT, self.tr("Centre latitude (degrees, WGS84)"),
+                      num.Double, defaultValue=52.5),
+                  "Latitude of the centre of the stereo model, -90 to 90.")
+        self._add(num(self.OVERLAP, self.tr("Forward overlap (%)"), num.Double,
+                      defaultValue=60.0),
+                  "Overlap of the two photos along the flight line, between 0 and 100 %.")
+        self._add(num(self.GRID, self.tr("Grid points per side"), num.Integer,
+                      defaultValue=21),
+                  "The model is sampled by GRID × GRID ground points (at least 2).")
+        self._add(num(self.GROUND_HEIGHT, self.tr("Ground height (m, ellipsoidal)"),
+                      num.Double, defaultValue=0.0),
+                  "Constant terrain height, used when no DEM is given.")
+        self._add(QgsProcessingParameterRasterLayer(
+            self.DEM, self.tr("DEM (m, taken as ellipsoidal heights)"), optional=True),
+            "Terrain heights instead of GROUND_HEIGHT (band 1, bilinear). Grid points "
+            "outside the DEM or on nodata are dropped.")
+        self._add(num(self.NOISE_UM, self.tr("Image measurement noise σ (µm)"), num.Double,
+                      defaultValue=0.0),
+                  "Gaussian noise added to each measured image coordinate.")
+        self._add(num(self.TILT_DEG, self.tr("Photo tilt (degrees)"), num.Double,
+                      defaultValue=0.0),
+                  "t ≠ 0 gives the photos small, different attitudes: left (ω, φ, κ) += "
+                  "(t, −t/2, t/4), right (−t/2, t, −t/4).")
+        self._add(num(self.SEED, self.tr("Random seed of the noise"), num.Integer,
+                      defaultValue=0, minValue=0),
+                  "The same seed gives the same noise.")
+        self._add(QgsProcessingParameterEnum(
+            self.REFRACTION_MODEL, self.tr("Refraction model of the simulated atmosphere"),
+            list(refraction.MODELS), defaultValue="raytrace", usesStaticStrings=True),
+            "raytrace (default, the reference: direct ray trace through the US Standard "
+            "Atmosphere 1976), kustin, saastamoinen, ardc, or none (no refraction).")
+        self._add(QgsProcessingParameterBoolean(
+            self.DISTORTION, self.tr("Apply the lens distortion of the preset camera"),
+            defaultValue=True),
+            "Off: ideal lens; the camera file then has no distortion either.")
+        self._add(num(self.FLIGHT_AZIMUTH, self.tr("Flight azimuth (degrees from North)"),
+                      num.Double, defaultValue=90.0),
+                  "Direction from the left to the right photo, clockwise from North "
+                  "(90 = East).")
+        self._add(QgsProcessingParameterCrs(
+            self.OUTPUT_CRS, self.tr("CRS of the point layer"), defaultValue="EPSG:4326",
+            optional=True),
+            "CRS of the geometries and of x_ref, y_ref, z_ref. Default EPSG:4326 "
+            "(Z = ellipsoidal height).")
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.POINTS, self.tr("Simulated points (uncorrected)"),
+            QgsProcessing.TypeVectorPoint))
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.CAMERAS, self.tr("Camera metadata file"), self.tr("JSON files (*.json)")))
+        self.addOutput(QgsProcessingOutputNumber(self.N_POINTS, self.tr("Number of points")))
+        self.addOutput(QgsProcessingOutputNumber(self.N_DROPPED,
+                                                 self.tr("Grid points dropped")))
+        self.addOutput(QgsProcessingOutputNumber(
+            self.RMSE_UNCORRECTED, self.tr("3D RMSE of the uncorrected points (m)")))
+
+    # ---------------------------------------------------------------- parameters
+    def checkParameterValues(self, parameters, context):
+        try:
+            self._read(parameters, context)
+        except QgsProcessingException as exc:
+            return False, str(exc)
+        return super().checkParameterValues(parameters, context)
+
+    def _read(self, parameters, context):
+        p = {
+            "mission": self.parameterAsEnumString(parameters, self.MISSION, context),
+            "lon": self.parameterAsDouble(parameters, self.CENTER_LON, context),
+            "lat": self.parameterAsDouble(parameters, self.CENTER_LAT, context),
+            "overlap": self.parameterAsDouble(parameters, self.OVERLAP, context),
+            "grid": self.parameterAsInt(parameters, self.GRID, context),
+            "ground": self.parameterAsDouble(parameters, self.GROUND_HEIGHT, context),
+            "noise": self.parameterAsDouble(parameters, self.NOISE_UM, context),
+            "tilt": self.parameterAsDouble(parameters, self.TILT_DEG, context),
+            "seed": self.parameterAsInt(parameters, self.SEED, context),
+            "model": self.parameterAsEnumString(parameters, self.REFRACTION_MODEL, context),
+            "distortion": self.parameterAsBoolean(parameters, self.DISTORTION, context),
+            "azimuth": self.parameterAsDouble(parameters, self.FLIGHT_AZIMUTH, context),
+        }
+        if p["mission"] not in simulate.MISSIONS:
+            raise QgsProcessingException(
+                f"MISSION: unknown mission {p['mission']!r} (use {', '.join(MISSION_KEYS)})")
+        if p["grid"] < 2:
+            raise QgsProcessingException(f"GRID (points per side) must be at least 2, "
+                                         f"got {p['grid']}")
+        if not 0.0 < p["overlap"] < 100.0:
+            raise QgsProcessingException(f"OVERLAP (%) must be between 0 and 100 "
+                                         f"(exclusive), got {p['overlap']:g}")
+        if not p["noise"] >= 0.0:
+            raise QgsProcessingException(f"NOISE_UM (µm) must not be negative, "
+                                         f"got {p['noise']:g}")
+        if not -90.0 <= p["lat"] <= 90.0:
+            raise QgsProcessingException(f"CENTER_LAT (degrees) must be in [-90, 90], "
+                                         f"got {p['lat']:g}")
+        height = simulate.MISSIONS[p["mission"]].height_m
+        if self.DEM not in parameters or not parameters.get(self.DEM):
+            if not p["ground"] < height:
+                raise QgsProcessingException(
+                    f"GROUND_HEIGHT (m) must be below the camera height of the "
+                    f"{p['mission']} mission ({height:g} m), got {p['ground']:g}")
+        return p
+
+    # ---------------------------------------------------------------- run
+    def processAlgorithm(self, parameters, context, feedback):
+        p = self._read(parameters, context)
+        dem = None
+        layer = self.parameterAsRasterLayer(parameters, self.DEM, context)
+        if layer is not None:
+            try:
+                dem = DemSampler(layer.source())
+            except ValueError as exc:
+                raise QgsProcessingException(f"DEM: {exc}") from None
+        crs = self.parameterAsCrs(parameters, self.OUTPUT_CRS, context)
+        if not crs.isValid():
+            crs = QgsCoordinateReferenceSystem("EPSG:4326")
+        try:
+            tr = geodesy.CrsTransform(crs.authid() or crs.toWkt())
+        except ValueError as exc:
+            raise QgsProcessingException(f"OUTPUT_CRS: {exc}") from None
+
+        feedback.pushInfo(f"Simulating the {p['mission']} pair: {p['grid']}×{p['grid']} "
+                          f"grid, refraction {p['model']}, distortion "
+                          f"{'on' if p['distortion'] else 'off'}, noise {p['noise']:g} µm.")
+        feedback.setProgress(1)
+        try:
+            res = simulate.simulate_pair(
+                p["mission"], p["lon"], p["lat"], overlap_pct=p["overlap"], grid=p["grid"],
+                ground_height_m=p["ground"], dem=dem, noise_um=p["noise"],
+                tilt_deg=p["tilt"], seed=p["seed"], refraction_model=p["model"],
+                distortion=p["distortion"], flight_azimuth_deg=p["azimuth"])
+        except ValueError as exc:
+            raise QgsProcessingException(str(exc)) from None
+        for w in res["warnings"]:
+            feedback.pushWarning(w)
+        feedback.pushInfo(
+            f"Base {res['base_m'] / 1000:.3f} km, flying height {res['flying_height_m'] / 1000:.3f}"
+            f" km above the ground, {res['n_points']} points, {res['n_dropped']} dropped; "
+            f"refraction angles by {res['refraction_method']}; 3D RMSE of the uncorrected "
+            f"points {res['rmse_uncorrected_m']:.3f} m.")
+        feedback.setProgress(20)
+
+        cams_path = self.parameterAsFileOutput(parameters, self.CAMERAS, context)
+        simulate.write_cameras(res, cams_path)
+
+        fields = QgsFields()
+        for name in FIELDS:
+            fields.append(QgsField(name, QVariant.String if name in ("left", "right")
+                                   else QVariant.Double))
+        sink, dest_id = self.parameterAsSink(parameters, self.POINTS, context, fields,
+                                             QgsWkbTypes.PointZ, crs)
+        if sink is None:
+            raise QgsProcessingException(self.invalidSinkError(parameters, self.POINTS))
+        x, y, z = tr.from_geodetic(res["lon"], res["lat"], res["h"])
+        xr, yr, zr = tr.from_geodetic(res["lon_ref"], res["lat_ref"], res["h_ref"])
+        cols = [res["x1"], res["y1"], res["x2"], res["y2"], xr, yr, zr]
+        cols = [c.tolist() for c in cols]
+        x, y, z = x.tolist(), y.tolist(), z.tolist()
+        n = res["n_points"]
+        for start in range(0, n, CHUNK):
+            if feedback.isCanceled():
+                feedback.pushWarning(f"Canceled after {start} of {n} points.")
+                break
+            feats = []
+            for i in range(start, min(start + CHUNK, n)):
+                feat = QgsFeature(fields)
+                feat.setGeometry(QgsGeometry(QgsPoint(x[i], y[i], z[i])))
+                feat.setAttributes(["L", "R"] + [c[i] for c in cols])
+                feats.append(feat)
+            sink.addFeatures(feats, QgsFeatureSink.FastInsert)
+            feedback.setProgress(20 + 80 * min(start + CHUNK, n) / max(n, 1))
+        return {self.POINTS: dest_id, self.CAMERAS: cams_path,
+                self.N_POINTS: n, self.N_DROPPED: res["n_dropped"],
+                self.RMSE_UNCORRECTED: res["rmse_uncorrected_m"]}

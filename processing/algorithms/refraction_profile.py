@@ -1,0 +1,257 @@
+"""stereorefraction:refractionprofile — refraction and distortion profile of a mission."""
+import json
+import math
+
+from qgis.core import (QgsFeature, QgsFeatureSink, QgsField, QgsFields, QgsProcessing,
+                       QgsProcessingException, QgsProcessingOutputString,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
+                       QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
+                       QgsProcessingParameterNumber, QgsProcessingParameterString,
+                       QgsWkbTypes)
+from qgis.PyQt.QtCore import QVariant
+
+from ..core import cameras, profile, refraction
+from .base import StereoAlgorithm, require_non_negative, require_positive
+
+ZENITH_MODES = list(profile.ZENITH_MODES)
+#: Ciddor (1996) holds 300..1700 nm
+WAVELENGTH_RANGE_NM = (300.0, 1700.0)
+
+
+class RefractionProfileAlgorithm(StereoAlgorithm):
+    ALTITUDE = "ALTITUDE"
+    GROUND_HEIGHT = "GROUND_HEIGHT"
+    FOCAL_LENGTH = "FOCAL_LENGTH"
+    MAX_RADIUS = "MAX_RADIUS"
+    STEP = "STEP"
+    ZENITH = "ZENITH"
+    CAMERAS = "CAMERAS"
+    CAMERA = "CAMERA"
+    WAVELENGTH = "WAVELENGTH"
+    OUTPUT = "OUTPUT"
+    REPORT = "REPORT"
+    TABLE = "TABLE"
+    WARNINGS = "WARNINGS"
+
+    HELP = (
+        "<p>λ against the radial distance r in the image for a vertical photo of a mission, "
+        "for every refraction model at once (raytrace, kustin, saastamoinen, ardc, none), "
+        "and the lens distortion of a camera: the table to check before trusting a "
+        "correction.</p>"
+        "<p>Per radius r = 0, STEP, … MAX_RADIUS (MAX_RADIUS included when STEP divides "
+        "it): <b>nadir_deg</b> θ = atan(r/f) at the camera; <b>zenith_deg</b> Z at the "
+        "ground (ZENITH=geocentric: on a sphere of 6371 km, sin Z = (R+H)/(R+h)·sin θ; "
+        "flat: Z = θ, seed eq. 2); per model <b>&lt;model&gt;_arcsec</b> λ at the "
+        "projection centre and <b>&lt;model&gt;_um</b> the outward image displacement it "
+        "causes, f·tan(θ+λ) − f·tan θ ≈ (f² + r²)/f·λ µm (for a tan Z model with the flat "
+        "zenith this is K(r + r³/f²)); <b>dist_um</b> the camera's radial distortion Δr(r) "
+        "(distorted − ideal, positive outward) and <b>dist_arcsec</b> its angle "
+        "f·Δr/(f² + r²) (eq. 17); both 0 without a camera.</p>"
+        "<p><b>ALTITUDE</b>, <b>GROUND_HEIGHT</b>: camera and ground height above sea level "
+        "(km). <b>FOCAL_LENGTH</b> (mm): optional when a camera is chosen, whose calibrated "
+        "focal length is then used; given, it overrides the camera's (a warning says so "
+        "if they differ). <b>CAMERAS</b>: a camera metadata file (.json; its photos may be "
+        "empty); <b>CAMERA</b>: the name of one of its cameras, required when the file has "
+        "more than one. <b>WAVELENGTH</b> (nm, 300–1700, default 550): for the ray trace "
+        "(Ciddor standard air).</p>"
+        "<p>The validity warnings of the models (e.g. kustin below 70 km, ardc outside "
+        "5–20 km, saastamoinen at or below 11 km) are shown in the log, in the report and "
+        "in the WARNINGS output; raytrace is the reference at any height.</p>")
+
+    def name(self):
+        return "refractionprofile"
+
+    def displayName(self):
+        return self.tr("Refraction and distortion profile")
+
+    def initAlgorithm(self, config=None):
+        num = QgsProcessingParameterNumber
+        self.addParameter(num(self.ALTITUDE, self.tr("Camera height above sea level (km)"),
+                              num.Double, defaultValue=250.0))
+        self.addParameter(num(self.GROUND_HEIGHT, self.tr("Ground height above sea level (km)"),
+                              num.Double, defaultValue=0.0))
+        self.addParameter(num(self.FOCAL_LENGTH, self.tr(
+            "Focal length f (mm; optional with a camera: the camera's)"), num.Double,
+            optional=True))
+        self.addParameter(num(self.MAX_RADIUS, self.tr("Maximum radial distance in the image (mm)"),
+                              num.Double, defaultValue=160.0))
+        self.addParameter(num(self.STEP, self.tr("Radius step (mm)"), num.Double,
+                              defaultValue=10.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.ZENITH, self.tr("Zenith angle at the ground"), ZENITH_MODES,
+            defaultValue="geocentric", usesStaticStrings=True))
+        self.addParameter(QgsProcessingParameterFile(
+            self.CAMERAS, self.tr("Camera metadata file (.json), for the lens distortion"),
+            extension="json", optional=True))
+        self.addParameter(QgsProcessingParameterString(
+            self.CAMERA, self.tr("Camera name in the file (required if it has several)"),
+            optional=True))
+        self.addParameter(num(self.WAVELENGTH, self.tr("Wavelength for the ray trace (nm)"),
+                              num.Double, defaultValue=550.0))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT, self.tr("Profile"), QgsProcessing.TypeVector))
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.REPORT, self.tr("Report (HTML)"), self.tr("HTML files (*.html)"),
+            optional=True, createByDefault=False))
+        self.addOutput(QgsProcessingOutputString(self.TABLE, self.tr("Table (JSON rows)")))
+        self.addOutput(QgsProcessingOutputString(self.WARNINGS,
+                                                 self.tr("Validity warnings (JSON list)")))
+        for name in (self.CAMERAS, self.CAMERA, self.FOCAL_LENGTH, self.WAVELENGTH):
+            self.parameterDefinition(name).setHelp(self._param_help(name))
+
+    def _param_help(self, name):
+        return {
+            self.FOCAL_LENGTH: "Focal length (mm). Optional when CAMERA is given: the "
+                               "camera's calibrated focal length is then used.",
+            self.CAMERAS: "Camera metadata file (.json) with the camera whose distortion "
+                          "is profiled; its photos may be empty.",
+            self.CAMERA: "Name of the camera in CAMERAS; required when the file has more "
+                         "than one camera, defaults to the only one otherwise.",
+            self.WAVELENGTH: "Vacuum wavelength (nm, 300-1700) of the ray trace.",
+        }[name]
+
+    def checkParameterValues(self, parameters, context):
+        try:
+            self._read(parameters, context)
+        except QgsProcessingException as exc:
+            return False, str(exc)
+        return super().checkParameterValues(parameters, context)
+
+    @staticmethod
+    def _given(parameters, name):
+        value = parameters.get(name)
+        return not (value is None or (isinstance(value, str) and not value.strip()))
+
+    def _read(self, parameters, context):
+        p = {
+            "altitude_km": self.parameterAsDouble(parameters, self.ALTITUDE, context),
+            "ground_km": self.parameterAsDouble(parameters, self.GROUND_HEIGHT, context),
+            "max_radius": self.parameterAsDouble(parameters, self.MAX_RADIUS, context),
+            "step": self.parameterAsDouble(parameters, self.STEP, context),
+            "zenith": self.parameterAsEnumString(parameters, self.ZENITH, context),
+            "wavelength": self.parameterAsDouble(parameters, self.WAVELENGTH, context),
+            "cameras": (self.parameterAsFile(parameters, self.CAMERAS, context) or "").strip()
+            if self._given(parameters, self.CAMERAS) else "",
+            "camera_name": (self.parameterAsString(parameters, self.CAMERA, context) or "").strip()
+            if self._given(parameters, self.CAMERA) else "",
+            "f": None,
+            "camera": None,
+        }
+        for key, name in (("altitude_km", self.ALTITUDE), ("ground_km", self.GROUND_HEIGHT),
+                          ("max_radius", self.MAX_RADIUS), ("step", self.STEP),
+                          ("wavelength", self.WAVELENGTH)):
+            if not math.isfinite(p[key]):
+                raise QgsProcessingException(f"{name} must be a finite number, got {p[key]}")
+        if p["ground_km"] < -0.5:
+            raise QgsProcessingException(
+                f"GROUND_HEIGHT (km) must be at least -0.5 km, got {p['ground_km']:g}")
+        if not p["altitude_km"] > p["ground_km"]:
+            raise QgsProcessingException(
+                f"ALTITUDE (km) must be above GROUND_HEIGHT ({p['ground_km']:g} km), "
+                f"got {p['altitude_km']:g} km")
+        require_positive(self.STEP, "radius step, mm", p["step"])
+        require_non_negative(self.MAX_RADIUS, "maximum radius, mm", p["max_radius"])
+        n = int(math.floor(p["max_radius"] / p["step"] * (1 + 1e-12) + 1e-9)) + 1
+        if n > profile.MAX_ROWS:
+            raise QgsProcessingException(
+                f"STEP ({p['step']:g} mm) gives {n} radii up to MAX_RADIUS "
+                f"({p['max_radius']:g} mm), more than {profile.MAX_ROWS}; use a larger step")
+        lo, hi = WAVELENGTH_RANGE_NM
+        if not lo <= p["wavelength"] <= hi:
+            raise QgsProcessingException(
+                f"WAVELENGTH (nm) must be within {lo:g}..{hi:g} nm (Ciddor 1996), "
+                f"got {p['wavelength']:g}")
+        if p["cameras"]:
+            try:
+                cset = cameras.load_cameras(p["cameras"])
+            except cameras.CameraFileError as exc:
+                raise QgsProcessingException(f"CAMERAS: {exc}") from None
+            names = list(cset.cameras)
+            listed = ", ".join(f'"{c}"' for c in names) or "none"
+            if p["camera_name"]:
+                if p["camera_name"] not in cset.cameras:
+                    raise QgsProcessingException(
+                        f'CAMERA: unknown camera "{p["camera_name"]}" in '
+                        f"{cset.path}; its cameras: {listed}")
+                p["camera"] = cset.cameras[p["camera_name"]]
+            elif len(names) == 1:
+                p["camera"] = cset.cameras[names[0]]
+                p["camera_name"] = names[0]
+            elif not names:
+                raise QgsProcessingException(f"CAMERAS: {cset.path} defines no camera")
+            else:
+                raise QgsProcessingException(
+                    f"CAMERA: the file {cset.path} has {len(names)} cameras ({listed}); "
+                    "name one")
+        elif p["camera_name"]:
+            raise QgsProcessingException(
+                f'CAMERA "{p["camera_name"]}" given without a CAMERAS file')
+        if self._given(parameters, self.FOCAL_LENGTH):
+            p["f"] = self.parameterAsDouble(parameters, self.FOCAL_LENGTH, context)
+            if not math.isfinite(p["f"]):
+                raise QgsProcessingException(
+                    f"FOCAL_LENGTH must be a finite number, got {p['f']}")
+            require_positive(self.FOCAL_LENGTH, "focal length, mm", p["f"])
+        elif p["camera"] is not None:
+            p["f"] = p["camera"].focal_length_mm
+        else:
+            raise QgsProcessingException(
+                "FOCAL_LENGTH (focal length, mm) is required when no CAMERA is given")
+        return p
+
+    def processAlgorithm(self, parameters, context, feedback):
+        p = self._read(parameters, context)
+        try:
+            prof = profile.refraction_profile(
+                p["altitude_km"] * 1000.0, p["ground_km"] * 1000.0, p["f"], p["max_radius"],
+                p["step"], zenith=p["zenith"], camera=p["camera"],
+                wavelength_nm=p["wavelength"])
+        except ValueError as exc:
+            raise QgsProcessingException(str(exc)) from None
+        warnings = prof["warnings"]
+        for w in warnings:
+            feedback.pushWarning(w)
+        src = (f"camera {p['camera_name']} (f {p['camera'].focal_length_mm:g} mm)"
+               if p["camera"] is not None else "no camera (distortion 0)")
+        feedback.pushInfo(f"Camera height {p['altitude_km']:g} km, ground {p['ground_km']:g} km, "
+                          f"f {p['f']:g} mm, {p['zenith']} zenith, {src}; "
+                          f"{prof['radius_mm'].size} radii.")
+
+        cols = profile.columns()
+        fields = QgsFields()
+        for name in cols:
+            fields.append(QgsField(name, QVariant.Double))
+        sink, dest_id = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
+                                             QgsWkbTypes.NoGeometry)
+        if sink is None:
+            raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
+        rows = []
+        n = prof["radius_mm"].size
+        for i in range(n):
+            if feedback.isCanceled():
+                break
+            row = {}
+            for name in cols:
+                v = float(prof[name][i])
+                row[name] = v + 0.0 if math.isfinite(v) else None
+            feature = QgsFeature(fields)
+            feature.setAttributes([row[k] for k in cols])
+            sink.addFeature(feature, QgsFeatureSink.FastInsert)
+            rows.append(row)
+            feedback.setProgress(100.0 * (i + 1) / n)
+        results = {self.OUTPUT: dest_id, self.TABLE: json.dumps(rows),
+                   self.WARNINGS: json.dumps(warnings)}
+        report = self.parameterAsFileOutput(parameters, self.REPORT, context)
+        if report:
+            inputs = [("camera height (km)", f"{p['altitude_km']:g}"),
+                      ("ground height (km)", f"{p['ground_km']:g}"),
+                      ("focal length (mm)", f"{p['f']:g}"),
+                      ("radii (mm)", f"0 … {p['max_radius']:g}, step {p['step']:g}"),
+                      ("zenith", p["zenith"]), ("wavelength (nm)", f"{p['wavelength']:g}"),
+                      ("camera", src)]
+            with open(report, "w", encoding="utf-8") as handle:
+                handle.write(profile.profile_report(
+                    prof, inputs, warnings,
+                    camera_name=p["camera_name"] if p["camera"] is not None else None))
+            results[self.REPORT] = report
+        return results

@@ -132,7 +132,7 @@ class StandardPointsAlgorithm(StereoAlgorithm):
             zen = np.concatenate([table["zenith1"], table["zenith2"]])
             warnings = model.validity_warnings(table["camera_height_m"], ground_m, zen)
             for w in warnings:
-                feedback.pushWarning(f"{p['model']}: {w}")
+                feedback.pushWarning(w)
             feedback.pushInfo(f"Camera height {table['camera_height_m'] / 1000:.3f} km; "
                               f"angles from the {p['model']} model ({p['zenith']} zenith).")
 

@@ -1,0 +1,164 @@
+"""make demo: simulate a Spacelab Metric Camera pair, correct it, write build/demo/.
+
+Runs the plugin's algorithms through /usr/bin/qgis_process.bin (as a user would
+headless), then builds a QGIS project that opens the results styled.  Prints the
+RMSE before and after and where the files are.  Run with /usr/bin/python3.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+OUT = os.path.join(ROOT, "build", "demo")
+
+
+class QgisProcess:
+    """qgis_process.bin with this checkout as the plugin, in a throw-away profile."""
+
+    def __init__(self):
+        self.work = tempfile.mkdtemp(prefix="stereo_demo_")
+        plugins = os.path.join(self.work, "plugins")
+        os.makedirs(plugins)
+        os.symlink(ROOT, os.path.join(plugins, "stereo_refraction"))
+        self.env = dict(os.environ, HOME=os.path.join(self.work, "home"),
+                        QGIS_PLUGINPATH=plugins, QT_QPA_PLATFORM="offscreen")
+        os.makedirs(self.env["HOME"])
+        subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
+                       env=self.env, capture_output=True, check=False)
+
+    def run(self, alg, **params):
+        args = ["/usr/bin/qgis_process.bin", "run", alg, "--json", "--"]
+        args += [f"{k}={v}" for k, v in params.items()]
+        proc = subprocess.run(args, env=self.env, capture_output=True, text=True)
+        if proc.returncode != 0:
+            sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
+            raise SystemExit(f"demo: {alg} failed (exit {proc.returncode})")
+        return json.loads(proc.stdout)["results"]
+
+    def close(self):
+        shutil.rmtree(self.work, ignore_errors=True)
+
+
+def build_project(folder):
+    """A .qgz that opens the points, the corrected layer (graduated by d_up, with the
+    horizontal correction as an arrow) and the rejected points."""
+    os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    from qgis.core import (QgsApplication, QgsArrowSymbolLayer, QgsGraduatedSymbolRenderer,
+                           QgsLineSymbol, QgsMarkerSymbol, QgsProject, QgsProperty,
+                           QgsGeometryGeneratorSymbolLayer, QgsStyle, QgsSymbol,
+                           QgsSymbolLayer, QgsVectorLayer, QgsClassificationQuantile)
+
+    app = QgsApplication([], False)
+    app.initQgis()
+    project = QgsProject.instance()
+    project.clear()
+    points = QgsVectorLayer(os.path.join(folder, "points.gpkg"), "uncorrected points", "ogr")
+    corrected = QgsVectorLayer(os.path.join(folder, "corrected.gpkg"),
+                               "corrected points (colour: d_up)", "ogr")
+    rejected = QgsVectorLayer(os.path.join(folder, "rejected.gpkg"), "rejected points", "ogr")
+    for layer in (points, corrected):
+        if not layer.isValid():
+            raise SystemExit(f"demo: cannot open {layer.source()}")
+    points.setRenderer(points.renderer().clone())
+    points.renderer().setSymbol(QgsMarkerSymbol.createSimple(
+        {"name": "cross", "color": "80,80,80", "size": "2"}))
+
+    symbol = QgsSymbol.defaultSymbol(corrected.geometryType())
+    renderer = QgsGraduatedSymbolRenderer("d_up")
+    renderer.setSourceSymbol(symbol)
+    renderer.setClassificationMethod(QgsClassificationQuantile())
+    renderer.updateClasses(corrected, 7)
+    renderer.updateColorRamp(QgsStyle.defaultStyle().colorRamp("Spectral"))
+    corrected.setRenderer(renderer)
+
+    # arrows of the horizontal correction, exaggerated 1000x (degrees ≈ m / 111 km)
+    arrow = QgsArrowSymbolLayer()
+    arrow.setArrowWidth(0.4)
+    arrow.setHeadLength(1.5)
+    arrow.setHeadThickness(1.0)
+    line = QgsLineSymbol()
+    line.changeSymbolLayer(0, arrow)
+    gen = QgsGeometryGeneratorSymbolLayer.create({
+        "geometryModifier": ("make_line($geometry, translate($geometry, "
+                             "\"d_east\" * 1000 / 111320 / cos(radians($y)), "
+                             "\"d_north\" * 1000 / 111320))"),
+        "SymbolType": "Line"})
+    gen.setSubSymbol(line)
+    for cat in renderer.ranges():
+        cat.symbol().appendSymbolLayer(gen.clone())
+    corrected.triggerRepaint()
+    for layer in (points, corrected):
+        project.addMapLayer(layer)
+    if rejected.isValid():
+        project.addMapLayer(rejected)
+    path = os.path.join(folder, "demo.qgz")
+    if not project.write(path):
+        raise SystemExit("demo: could not write the project")
+    del QgsProperty, QgsSymbolLayer
+    project.clear()
+    app.exitQgis()
+    return path
+
+
+def main():
+    os.makedirs(OUT, exist_ok=True)
+    for name in ("points.gpkg", "corrected.gpkg", "rejected.gpkg", "demo.qgz"):
+        if os.path.exists(os.path.join(OUT, name)):
+            os.remove(os.path.join(OUT, name))
+    qp = QgisProcess()
+    try:
+        sim = qp.run("stereorefraction:simulatepair", MISSION="metric_camera",
+                     CENTER_LON=13.4, CENTER_LAT=52.5, GRID=41, NOISE_UM=0.0, TILT_DEG=0.5,
+                     POINTS=os.path.join(OUT, "points.gpkg"),
+                     CAMERAS=os.path.join(OUT, "cameras.json"))
+        res = qp.run("stereorefraction:correctpoints",
+                     INPUT=os.path.join(OUT, "points.gpkg"),
+                     CAMERAS=os.path.join(OUT, "cameras.json"),
+                     LEFT_FIELD="left", RIGHT_FIELD="right", X1_FIELD="x1", Y1_FIELD="y1",
+                     X2_FIELD="x2", Y2_FIELD="y2", CHECK_X_FIELD="x_ref",
+                     CHECK_Y_FIELD="y_ref", CHECK_Z_FIELD="z_ref",
+                     REFRACTION_MODEL="raytrace", OUTPUT=os.path.join(OUT, "corrected.gpkg"),
+                     ERRORS=os.path.join(OUT, "rejected.gpkg"),
+                     REPORT=os.path.join(OUT, "report.html"))
+        sp = qp.run("stereorefraction:standardpoints", SCALE=round(250000 / 0.305),
+                    FOCAL_LENGTH=305, HALF_WIDTH=100, BASE=92, ANGLES="model",
+                    REFRACTION_MODEL="raytrace",
+                    OUTPUT=os.path.join(OUT, "standard_points.csv"),
+                    REPORT=os.path.join(OUT, "standard_points.html"))
+    finally:
+        qp.close()
+    project = subprocess.run([sys.executable, __file__, "--project", OUT], capture_output=True,
+                             text=True)
+    if project.returncode != 0:
+        sys.stderr.write(project.stderr[-3000:])
+        raise SystemExit("demo: building the QGIS project failed")
+    rows = json.loads(sp["TABLE"])
+    print("Stereo Refraction demo: Spacelab Metric Camera pair (f 305 mm, 250 km), "
+          f"{res['POINTS_IN']} points")
+    print(f"  simulated with the ray-traced US Standard Atmosphere 1976 and lens distortion;"
+          f" uncorrected 3D RMSE {sim.get('RMSE_UNCORRECTED', float('nan')):.3f} m")
+    print(f"  corrected {res['POINTS_CORRECTED']}, rejected {res['POINTS_REJECTED']}")
+    print(f"  RMSE before: {res['RMSE_BEFORE']:.3f} m    RMSE after: {res['RMSE_AFTER']:.4f} m"
+          f"    (RMS d_up {res['RMS_D_UP']:.3f} m)")
+    print("  standard points of this mission (ray trace): height correction dz "
+          + ", ".join(f"{r['rigorous_dz']:.2f}" for r in rows) + " m rigorous vs "
+          + ", ".join(f"{r['genov_dz']:.2f}" for r in rows) + " m published")
+    print("Files in " + os.path.relpath(OUT, os.getcwd()) + "/:")
+    for name, what in (("points.gpkg", "simulated uncorrected points with truth"),
+                       ("cameras.json", "camera metadata"),
+                       ("corrected.gpkg", "corrected points"),
+                       ("rejected.gpkg", "rejected points (ERRORS)"),
+                       ("report.html", "correction report"),
+                       ("standard_points.html", "standard points report"),
+                       ("demo.qgz", "QGIS project: qgis build/demo/demo.qgz")):
+        print(f"  {name:22s} {what}")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--project":
+        build_project(sys.argv[2])
+    else:
+        main()

@@ -137,6 +137,7 @@ def test_correctpoints_recovers_truth(qgis_app, tmp_path, sim, image):
     assert out.wkbType() in (1001, -2147483647)  # PointZ / Point25D
     html = (tmp_path / "report.html").read_text(encoding="utf-8")
     assert html.count("data:image/png;base64") == 3
+    assert "Standard points of pair L / R" in html and "rigorous" in html
 
 
 def test_projected_crs_and_genov_method(qgis_app, tmp_path, sim):

@@ -18,7 +18,7 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureReque
                        QgsProcessingParameterRasterLayer, QgsProcessingUtils, QgsWkbTypes)
 from qgis.PyQt.QtCore import QVariant
 
-from ..core import cameras, correct, geodesy, refraction
+from ..core import cameras, correct, genov, geodesy, refraction
 from ..core.constants import RHO_ARCSEC
 from ..core.report import correction_report
 from ..core.stats import CorrectionStats
@@ -266,9 +266,10 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
         if report:
             inputs = self._inputs_table(parameters, context, s)
             with open(report, "w", encoding="utf-8") as handle:
-                handle.write(correction_report(summary, stats.pair_summaries(), stats.sample(),
-                                               inputs, warnings,
-                                               sorted(reasons.items(), key=lambda r: -r[1])))
+                handle.write(correction_report(
+                    summary, stats.pair_summaries(), stats.sample(), inputs, warnings,
+                    sorted(reasons.items(), key=lambda r: -r[1]),
+                    [(f"{a} / {b}", t) for (a, b), t in sorted(s.get("geometry", {}).items())]))
             results[self.REPORT] = report
         return results
 
@@ -493,6 +494,23 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
         if bad_features and not err_sink.addFeatures(bad_features, QgsFeatureSink.FastInsert):
             raise QgsProcessingException(f"ERRORS: writing failed: {err_sink.lastError()}")
 
+    @staticmethod
+    def _pair_standard_points(s, pl, pr, hg, und):
+        """Genov's standard points for this pair's normal-case geometry: f of the left
+        camera, H above the mean ground of the first chunk, b the image base, a 40 %
+        of the format across the base; angles from the chosen model."""
+        cam = s["cams"].camera_of(pl)
+        f = cam.focal_length_mm
+        ground = float(np.mean(hg))
+        height = 0.5 * (pl.h_m + pr.h_m) - ground
+        base = float(np.linalg.norm(np.asarray(pr.position_ecef) - pl.position_ecef))
+        scale = height / (f * 1e-3)
+        b = base / scale * 1e3
+        a = 0.4 * cam.format_mm[1]
+        return genov.standard_points_table(scale, f, a, b, model=s["options"].model,
+                                           ground_height_m=ground - und,
+                                           zenith=s["options"].zenith)
+
     def _warn_model(self, s, pair, pl, pr, res, warned, warnings, feedback):
         if pair in warned:
             return
@@ -501,9 +519,10 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
         ok = res["ok"]
         if not np.any(ok):
             return
+        und = s["options"].geoid_undulation_m
+        _, _, hg = geodesy.ecef_to_geodetic(res["after"][ok])
+        s.setdefault("geometry", {})[pair] = self._pair_standard_points(s, pl, pr, hg, und)
         for photo, zk in ((pl, "zenith1"), (pr, "zenith2")):
-            _, _, hg = geodesy.ecef_to_geodetic(res["after"][ok])
-            und = s["options"].geoid_undulation_m
             for w in model.validity_warnings(photo.h_m - und, hg - und, res[zk][ok]):
                 msg = f"photo {photo.id}: {w}"
                 if msg not in warnings:

@@ -10,7 +10,7 @@ from qgis.core import (QgsFeature, QgsFeatureSink, QgsField, QgsFields, QgsProce
                        QgsWkbTypes)
 from qgis.PyQt.QtCore import QVariant
 
-from ..core import cameras, profile, refraction
+from ..core import cameras, profile
 from .base import StereoAlgorithm, require_non_negative, require_positive
 
 ZENITH_MODES = list(profile.ZENITH_MODES)

@@ -157,5 +157,6 @@ def standard_points_table(scale, focal_length_mm, half_width_mm, base_mm,
         "zenith1": z1, "zenith2": z2,
         "genov_dx": gx, "genov_dy": gy, "genov_dz": gz,
         "rigorous_dx": rx, "rigorous_dy": ry, "rigorous_dz": rz, "rigorous_miss": miss,
-        "camera_height_m": camera_height_m,
+        "camera_height_m": camera_height_m, "scale": float(scale), "f_mm": f,
+        "a_mm": float(half_width_mm), "b_mm": float(base_mm),
     }

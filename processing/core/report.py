@@ -181,12 +181,15 @@ def correction_plots(sample):
     return "".join(out)
 
 
-def correction_report(summary, pair_summaries, sample, inputs, warnings=(), errors=()):
+def correction_report(summary, pair_summaries, sample, inputs, warnings=(), errors=(),
+                      standard_points=()):
     """HTML page for stereorefraction:correctpoints.
 
     ``summary``: overall results; ``pair_summaries``: {(left, right): results};
     ``sample``: per-point arrays for the plots; ``inputs``: (name, value) pairs;
-    ``errors``: (reason, count) pairs of rejected features."""
+    ``errors``: (reason, count) pairs of rejected features; ``standard_points``:
+    (title, genov.standard_points_table) pairs, the error budget of each pair's
+    geometry with the published and the rigorous method."""
     body = "<h2>Inputs and models</h2>" + table(["parameter", "value"], inputs, ["l", "l"])
     for w in warnings:
         body += f"<p class='warn'>{esc(w)}</p>"
@@ -206,4 +209,9 @@ def correction_report(summary, pair_summaries, sample, inputs, warnings=(), erro
              "the length of the common perpendicular of the two rays (object-space "
              "y-parallax).</p>")
     body += "<h2>Plots</h2>" + correction_plots(sample)
+    for title, t in standard_points:
+        body += (f"<h2>Standard points of pair {esc(title)}</h2><p>The six standard points "
+                 f"of this pair's normal-case geometry (B/P = {t['scale']:.0f}, f = "
+                 f"{t['f_mm']:g} mm, a = {t['a_mm']:.1f} mm, b = {t['b_mm']:.1f} mm), with "
+                 "the angles of the chosen refraction model.</p>" + standard_points_section(t))
     return page("Stereo point correction report", body)

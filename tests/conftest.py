@@ -31,6 +31,9 @@ import pytest  # noqa: E402
 
 
 
+_KEEP = []
+
+
 @pytest.fixture(scope="session")
 def qgis_app():
     """The process's single QgsApplication, with Processing initialised and our
@@ -50,7 +53,9 @@ def qgis_app():
 
     registry = QgsApplication.processingRegistry()
     if registry.providerById("stereorefraction") is None:
-        registry.addProvider(StereoRefractionProvider())
+        provider = StereoRefractionProvider()
+        registry.addProvider(provider)
+        _KEEP.append(provider)  # the Python wrapper must outlive the session
     yield app
 
 

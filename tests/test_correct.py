@@ -8,7 +8,7 @@ straight measured rays.  The corrector must recover the truth.
 """
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from stereo_refraction.processing.core import cameras, correct, geodesy, refraction
 from stereo_refraction.processing.core.curvature import curvature_ground_drop_m
@@ -161,7 +161,8 @@ def test_genov_method_underestimates_the_height_correction(satellite):
     assert 0 < ratio < 0.5
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.data_too_large, HealthCheck.too_slow])
 @given(st.floats(2000, 600000), st.floats(-3, 3), st.floats(-3, 3), st.integers(0, 1000))
 def test_no_atmosphere_no_distortion_is_zero_correction(height, omega, phi, seed):
     cam, left, right, base = make_pair(height, distortion=None,

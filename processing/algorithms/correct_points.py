@@ -8,7 +8,7 @@ import os
 from collections import Counter
 
 import numpy as np
-from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureRequest,
+from qgis.core import (QgsCoordinateReferenceSystem, QgsFeatureRequest,
                        QgsFeatureSink, QgsField, QgsFields, QgsGeometry, QgsPoint,
                        QgsProcessing, QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
@@ -28,6 +28,21 @@ ADDED_FIELDS = ["d_east", "d_north", "d_up", "refr1_arcsec", "refr2_arcsec",
                 "dist1_arcsec", "dist2_arcsec", "zenith1_deg", "zenith2_deg",
                 "miss_before_m", "miss_after_m"]
 CHUNK = 20000
+
+
+def _column(attrs_list, j):
+    """Attribute ``j`` of every feature as float64 (NULL and non-numbers: NaN)."""
+    values = [a[j] for a in attrs_list]
+    try:
+        return np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        out = np.full(len(values), np.nan)
+        for i, v in enumerate(values):
+            try:
+                out[i] = float(v)
+            except (TypeError, ValueError):
+                pass
+        return out
 
 
 class CorrectPointsAlgorithm(StereoAlgorithm):
@@ -348,32 +363,33 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
         cols = {k: np.full(n, np.nan) for k in (
             self.X1_FIELD, self.Y1_FIELD, self.X2_FIELD, self.Y2_FIELD, self.Z_FIELD,
             self.CHECK_X_FIELD, self.CHECK_Y_FIELD, self.CHECK_Z_FIELD)}
-        for i, f in enumerate(features):
-            attrs = f.attributes()
-            geom = f.geometry()
-            if geom.isNull() or geom.isEmpty():
+        attrs_list = [f.attributes() for f in features]
+        points = [f.geometry().constGet() for f in features]
+        multi = QgsWkbTypes.isMultiType(s["source"].wkbType())
+        for i, p in enumerate(points):
+            if p is None or p.isEmpty():
                 reason[i] = "null geometry"
-            else:
-                p = geom.constGet()
-                if QgsWkbTypes.isMultiType(geom.wkbType()):
-                    if p.numGeometries() != 1:
-                        reason[i] = f"multipoint with {p.numGeometries()} parts"
-                        continue
-                    p = p.geometryN(0)
-                xs[i], ys[i] = p.x(), p.y()
-                if s["has_z"]:
-                    zs[i] = p.z()
-            for key, j in ((k, idx[k]) for k in cols):
-                if j is not None:
-                    v = attrs[j]
-                    try:
-                        cols[key][i] = float(v) if v is not None else math.nan
-                    except (TypeError, ValueError):
-                        cols[key][i] = math.nan
-            if s["default_pair"] is None:
-                left[i] = attrs[idx[self.LEFT_FIELD]]
-                right[i] = attrs[idx[self.RIGHT_FIELD]]
-        if s["default_pair"] is not None:
+                points[i] = None
+            elif multi:
+                if p.numGeometries() != 1:
+                    reason[i] = f"multipoint with {p.numGeometries()} parts"
+                    points[i] = None
+                else:
+                    points[i] = p.geometryN(0)
+        valid = [p for p in points if p is not None]
+        has = np.array([p is not None for p in points], bool)
+        xs[has] = [p.x() for p in valid]
+        ys[has] = [p.y() for p in valid]
+        if s["has_z"]:
+            zs[has] = [p.z() for p in valid]
+        for key in cols:
+            j = idx[key]
+            if j is not None:
+                cols[key] = _column(attrs_list, j)
+        if s["default_pair"] is None:
+            left[:] = [a[idx[self.LEFT_FIELD]] for a in attrs_list]
+            right[:] = [a[idx[self.RIGHT_FIELD]] for a in attrs_list]
+        else:
             left[:] = s["default_pair"][0]
             right[:] = s["default_pair"][1]
 
@@ -475,20 +491,20 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
         lon_a, lat_a, h_a = geodesy.ecef_to_geodetic(np.where(ok_all[:, None], after, 0.0))
         ox, oy, oz = s["transform"].from_geodetic(lon_a, lat_a, h_a)
         oz = oz - options.geoid_undulation_m
+        extra = np.column_stack([out[k] for k in ADDED_FIELDS]).tolist()
+        oxl, oyl, ozl = ox.tolist(), oy.tolist(), oz.tolist()
         good_features = []
         bad_features = []
         for i, f in enumerate(features):
             if ok_all[i]:
-                g = QgsFeature(f.id())
-                g.setAttributes(f.attributes() + [float(out[k][i]) for k in ADDED_FIELDS])
-                g.setGeometry(QgsGeometry(QgsPoint(float(ox[i]), float(oy[i]), float(oz[i]))))
-                good_features.append(g)
+                f.setAttributes(attrs_list[i] + extra[i])
+                f.setGeometry(QgsGeometry(QgsPoint(oxl[i], oyl[i], ozl[i])))
+                good_features.append(f)
             else:
                 reasons[str(reason[i]).split(" (")[0]] += 1
                 if err_sink is not None:
-                    e = QgsFeature(f)
-                    e.setAttributes(f.attributes() + [str(reason[i])])
-                    bad_features.append(e)
+                    f.setAttributes(attrs_list[i] + [str(reason[i])])
+                    bad_features.append(f)
         if good_features and not sink.addFeatures(good_features, QgsFeatureSink.FastInsert):
             raise QgsProcessingException(f"OUTPUT: writing failed: {sink.lastError()}")
         if bad_features and not err_sink.addFeatures(bad_features, QgsFeatureSink.FastInsert):

@@ -287,3 +287,31 @@ def test_qgis_process_bad_camera_file_fails_cleanly(qgis_app, tmp_path, sim):
     assert proc.returncode != 0
     assert "missing.json" in proc.stdout + proc.stderr
     assert not out.exists()
+
+
+def test_cancelled_run_leaves_no_output(qgis_app, tmp_path, sim, monkeypatch):
+    import processing
+    from qgis.core import QgsProcessingContext, QgsProcessingException, QgsProcessingFeedback
+
+    from stereo_refraction.processing.algorithms import correct_points
+
+    class CancelAfterFirstChunk(QgsProcessingFeedback):
+        chunks = 0
+
+        def setProgress(self, value):  # noqa: N802
+            self.chunks += 1
+            self.cancel()
+
+    monkeypatch.setattr(correct_points, "CHUNK", 10)
+    layer = make_layer(sim, tmp_path / "in.gpkg")
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    params = base_params(tmp_path, layer, cams)
+    params["REPORT"] = str(tmp_path / "r.html")
+    feedback = CancelAfterFirstChunk()
+    with pytest.raises(QgsProcessingException):
+        processing.run("stereorefraction:correctpoints", params,
+                       context=QgsProcessingContext(), feedback=feedback)
+    assert feedback.chunks == 1          # it ran, wrote a chunk, and then stopped
+    assert not (tmp_path / "out.gpkg").exists()
+    assert not (tmp_path / "err.gpkg").exists()
+    assert not (tmp_path / "r.html").exists()

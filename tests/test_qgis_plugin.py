@@ -196,3 +196,38 @@ def test_menu_action_opens_the_algorithm_dialog(qgis_app, qtbot):
     from stereo_refraction.processing.provider import StereoRefractionProvider
 
     QgsApplication.processingRegistry().addProvider(StereoRefractionProvider())
+
+
+@pytest.mark.parametrize("model", ["raytrace", "kustin", "saastamoinen", "ardc", "none"])
+def test_standardpoints_model_angles_for_every_model(qgis_app, model):
+    import math
+
+    import processing
+    from qgis.core import QgsProcessingContext, QgsProcessingFeedback
+
+    class Feedback(QgsProcessingFeedback):
+        def __init__(self):
+            super().__init__()
+            self.warnings = []
+
+        def pushWarning(self, text):  # noqa: N802
+            self.warnings.append(text)
+
+    # 240 km: ARDC is out of its range; 12 km: Kustin is
+    for scale, f, expect_warning in ((1.2e6, 200.0, {"ardc"}), (60000.0, 200.0, {"kustin"})):
+        fb = Feedback()
+        res = processing.run("stereorefraction:standardpoints",
+                             {"ANGLES": "model", "REFRACTION_MODEL": model, "SCALE": scale,
+                              "FOCAL_LENGTH": f, "OUTPUT": "memory:"},
+                             context=QgsProcessingContext(), feedback=fb)
+        rows = {r["point"]: r for r in res["OUTPUT"].getFeatures()}
+        for r in rows.values():
+            for k in ("genov_dz", "rigorous_dz", "rigorous_dx", "rigorous_miss"):
+                assert math.isfinite(r[k])
+        if model == "none":
+            assert all(abs(r["rigorous_dz"]) < 1e-9 for r in rows.values())
+        else:
+            # refraction lowers the points; the rigorous effect is the larger one
+            assert rows[1]["rigorous_dz"] >= rows[1]["genov_dz"] >= 0
+            assert rows[4]["l1x"] > 0
+        assert bool(fb.warnings) == (model in expect_warning), (model, scale, fb.warnings)

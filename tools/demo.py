@@ -12,7 +12,8 @@ import sys
 import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-OUT = os.path.join(ROOT, "build", "demo")
+OUT = os.environ.get("DEMO_OUT", os.path.join(ROOT, "build", "demo"))
+GRID = int(os.environ.get("DEMO_GRID", "41"))
 
 
 class QgisProcess:
@@ -111,7 +112,7 @@ def main():
     qp = QgisProcess()
     try:
         sim = qp.run("stereorefraction:simulatepair", MISSION="metric_camera",
-                     CENTER_LON=13.4, CENTER_LAT=52.5, GRID=41, NOISE_UM=0.0, TILT_DEG=0.5,
+                     CENTER_LON=13.4, CENTER_LAT=52.5, GRID=GRID, NOISE_UM=0.0, TILT_DEG=0.5,
                      POINTS=os.path.join(OUT, "points.gpkg"),
                      CAMERAS=os.path.join(OUT, "cameras.json"))
         res = qp.run("stereorefraction:correctpoints",
@@ -146,14 +147,15 @@ def main():
     print("  standard points of this mission (ray trace): height correction dz "
           + ", ".join(f"{r['rigorous_dz']:.2f}" for r in rows) + " m rigorous vs "
           + ", ".join(f"{r['genov_dz']:.2f}" for r in rows) + " m published")
-    print("Files in " + os.path.relpath(OUT, os.getcwd()) + "/:")
+    print("Files in " + OUT + "/:")
     for name, what in (("points.gpkg", "simulated uncorrected points with truth"),
                        ("cameras.json", "camera metadata"),
                        ("corrected.gpkg", "corrected points"),
                        ("rejected.gpkg", "rejected points (ERRORS)"),
                        ("report.html", "correction report"),
                        ("standard_points.html", "standard points report"),
-                       ("demo.qgz", "QGIS project: qgis build/demo/demo.qgz")):
+                       ("demo.qgz", "QGIS project (open it: qgis " + os.path.join(OUT, "demo.qgz")
+                        + ")")):
         print(f"  {name:22s} {what}")
 
 

@@ -260,20 +260,33 @@ def qgis_process(*args, home):
 
 
 def test_qgis_process_end_to_end(qgis_app, tmp_path, sim):
-    layer = make_layer(sim, tmp_path / "in.gpkg")
+    from qgis.core import QgsVectorLayer
+
+    def spoil(i, attrs, geom):
+        if i == 7:
+            attrs[2] = "R2"                        # a photo the camera file lacks
+        return attrs, geom
+
+    layer = make_layer(sim, tmp_path / "in.gpkg", extra=spoil)
     cams = write_cameras(sim, tmp_path / "cams.json")
     out, err = tmp_path / "qp_out.gpkg", tmp_path / "qp_err.gpkg"
     proc = qgis_process("run", "stereorefraction:correctpoints", "--json", "--",
                         f"INPUT={layer}", f"CAMERAS={cams}", "X1_FIELD=x1", "Y1_FIELD=y1",
-                        "X2_FIELD=x2", "Y2_FIELD=y2", "CHECK_X_FIELD=x_ref",
+                        "X2_FIELD=x2", "Y2_FIELD=y2", "LEFT_FIELD=left", "RIGHT_FIELD=right",
+                        "CHECK_X_FIELD=x_ref",
                         "CHECK_Y_FIELD=y_ref", "CHECK_Z_FIELD=z_ref",
                         "REFRACTION_MODEL=raytrace", f"OUTPUT={out}", f"ERRORS={err}",
                         home=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     results = json.loads(proc.stdout)["results"]
     assert results["POINTS_IN"] == sim["n_points"]
+    assert results["POINTS_REJECTED"] == 1
+    assert results["POINTS_CORRECTED"] == sim["n_points"] - 1
+    rejected = list(QgsVectorLayer(str(err), "e", "ogr").getFeatures())
+    assert [f["name"] for f in rejected] == ["p7"]
+    assert "unknown photo id 'R2' (RIGHT_FIELD)" in rejected[0]["error"]
     assert results["RMSE_AFTER"] < 0.02
-    assert math.isclose(results["RMSE_BEFORE"], sim["rmse_uncorrected_m"], rel_tol=1e-3)
+    assert math.isclose(results["RMSE_BEFORE"], sim["rmse_uncorrected_m"], rel_tol=0.05)
     errs, _ = truth_error(sim, str(out))
     assert errs.max() < 0.02
 

@@ -24,7 +24,15 @@ Per point (method.md §2–§6):
    the uncorrected point and rotated into ENU; the distortion and curvature angles are
    treated exactly like refraction angles, as in the paper.
 
-Everything is vectorized over the points of a pair; loops run over iterations only.
+Everything is vectorized over the points of a pair; loops run over iterations and
+over blocks of ``BLOCK_POINTS`` points (the arrays of a block stay in the CPU cache;
+the blocks are independent, so the result does not depend on the block size).  The
+rigorous iteration works on separate x/y/z arrays: each ray's unit direction and its
+unit "toward nadir" perpendicular are computed once, a turn by λ is then
+``d + tan λ · perp`` (the intersection does not need unit directions), the ellipsoid
+normal and height of the moving point come from one trigonometry-free Bowring step
+from the previous iteration's latitude (``geodesy.ellipsoid_normal``), and points
+that have stopped moving leave the working set once a quarter of it has.
 """
 from dataclasses import dataclass, field
 
@@ -33,11 +41,13 @@ import numpy as np
 from . import geodesy
 from .curvature import curvature_angle_rad
 from .genov import components, genov_corrections
-from .intersection import intersect_rays
+from .intersection import intersect_components, intersect_rays
 from .projection import image_to_ray, object_to_image, outside_format
-from .rays import turn_toward
 
 METHODS = ("rigorous", "genov")
+#: points per block of the vectorized maths: the block's arrays (96 kB each) stay in the
+#: CPU's L2 cache; larger blocks spill it, smaller ones pay numpy's per-call overhead
+BLOCK_POINTS = 12288
 ZENITH_MODES = ("geocentric", "flat")
 
 
@@ -59,17 +69,15 @@ class Options:
     warnings: list = field(default_factory=list)
 
 
-def _reject(reason, mask, text):
-    """Record ``text`` as the reason of the points in ``mask`` that have none yet."""
-    new = mask & (reason == "")
-    reason[new] = text
-    return new
-
-
 def _nadir_angle(direction, nadir):
     d = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
     c = np.clip(d @ nadir, -1.0, 1.0)
     return np.arccos(c)
+
+
+def _const(v):
+    """A 0-d array: numpy combines it with an array faster than a Python float."""
+    return np.array(float(v))
 
 
 class _PhotoGeometry:
@@ -84,10 +92,67 @@ class _PhotoGeometry:
         self.pp = tuple(float(v) for v in camera.principal_point_mm)
         self.up = geodesy.enu_basis(photo.lon_deg, photo.lat_deg)[:, 2]
         self.nadir = -self.up
+        self.nadir_unit = self.nadir / np.linalg.norm(self.nadir)
         self.height_msl_m = float(photo.h_m) - undulation_m
+        # constants of the component-wise hot path
+        self.c = tuple(_const(v) for v in self.centre)
+        self.rc = [[_const(self.r[i, j]) for j in range(2)] + [_const(-self.f * self.r[i, 2])]
+                   for i in range(3)]
+        self.n = tuple(_const(v) for v in self.nadir)
+        self.t = tuple(_const(v) for v in self.nadir_unit)
+        w, h = camera.format_mm
+        self.format_limits = (0.5 * w + 1e-6, 0.5 * h + 1e-6)     # as outside_format
 
     def ray(self, x, y):
         return image_to_ray(self.r, self.f, self.pp, x, y)
+
+    def relative(self, x, y):
+        """Image coordinates relative to the principal point."""
+        if self.pp == (0.0, 0.0):
+            return x, y
+        return x - self.pp[0], y - self.pp[1]
+
+    def within_format(self, x, y):
+        """True when every point is finite and inside the format (one reduction per
+        coordinate; the exact test is projection.outside_format)."""
+        lx, ly = self.format_limits
+        return bool(np.abs(x).max() <= lx) and bool(np.abs(y).max() <= ly)
+
+    def ray_xyz(self, u, v):
+        """ECEF direction components (not normalized) of image points (u, v) (mm,
+        relative to the principal point): R·(u, v, −f), as :meth:`ray`."""
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self.rc
+        return u * a0 + v * a1 + a2, u * b0 + v * b1 + b2, u * c0 + v * c1 + c2
+
+    def nadir_angle_xyz(self, d, dd=None):
+        """:func:`_nadir_angle` of a direction given as components (``dd``: |d|²
+        when known)."""
+        dx, dy, dz = d
+        nx, ny, nz = self.n
+        if dd is None:
+            dd = dx * dx + dy * dy + dz * dz
+        return _arccos((dx * nx + dy * ny + dz * nz) / np.sqrt(dd))
+
+    def toward_nadir_xyz(self, d):
+        """Unit direction, its unit perpendicular toward nadir in their common plane
+        (zero where the ray is the nadir ray, as in rays.turn_toward: the ray turned
+        toward nadir by λ is parallel to ``unit + tan λ · perp``), the cosine of the
+        nadir angle, and |perp|² (None when it is 1 everywhere)."""
+        dx, dy, dz = d
+        inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx * inv, dy * inv, dz * inv
+        tx, ty, tz = self.t
+        td = tx * dx + ty * dy + tz * dz
+        qx, qy, qz = tx - td * dx, ty - td * dy, tz - td * dz
+        norm = np.sqrt(qx * qx + qy * qy + qz * qz)
+        q2 = None
+        if norm.min(initial=np.inf) > 1e-15:
+            inv = 1.0 / norm
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                inv = np.where(norm > 1e-15, 1.0 / norm, 0.0)
+            q2 = np.where(norm > 1e-15, 1.0, 0.0)
+        return (dx, dy, dz), (qx * inv, qy * inv, qz * inv), td, q2
 
 
 def zenith_angles(points_ecef, lon_deg, lat_deg, h_m, geo, mode):
@@ -130,158 +195,580 @@ def correct_pair(left, right, camera_left, camera_right, options, image=None,
     """
     if options.method not in METHODS:
         raise ValueError(f"unknown method {options.method!r}; use one of {', '.join(METHODS)}")
+    if options.zenith not in ZENITH_MODES:
+        raise ValueError(f"unknown zenith mode {options.zenith!r}; use one of "
+                         f"{', '.join(ZENITH_MODES)}")
     und = float(options.geoid_undulation_m)
     g1 = _PhotoGeometry(left, camera_left, und)
     g2 = _PhotoGeometry(right, camera_right, und)
 
     if image is not None:
-        x1, y1, x2, y2 = (np.asarray(a, float).ravel() for a in image)
-        n = x1.size
-        reason = np.full(n, "", dtype=object)
-        for name, arr in (("X1", x1), ("Y1", y1), ("X2", x2), ("Y2", y2)):
-            _reject(reason, ~np.isfinite(arr), f"missing or NaN image coordinate {name}")
-        before_given = None
+        inputs = tuple(np.asarray(a, float).ravel() for a in image)
+        n = inputs[0].size
     else:
-        pts = np.asarray(points_ecef, float).reshape(-1, 3)
-        n = pts.shape[0]
-        reason = np.full(n, "", dtype=object)
-        _reject(reason, ~np.all(np.isfinite(pts), axis=1), "point has no finite 3D position")
-        x1, y1, front1 = object_to_image(g1.r, g1.centre, g1.f, g1.pp, pts)
-        x2, y2, front2 = object_to_image(g2.r, g2.centre, g2.f, g2.pp, pts)
-        _reject(reason, ~front1, f"point behind camera of photo {left.id}")
-        _reject(reason, ~front2, f"point behind camera of photo {right.id}")
-        before_given = pts
-
-    for g, x, y in ((g1, x1, y1), (g2, x2, y2)):
-        out = outside_format(g.camera.format_mm, x, y)
-        bad = out & (reason == "")
-        if np.any(bad):
-            w, h = g.camera.format_mm
-            for i in np.flatnonzero(bad):
-                reason[i] = (f"image point outside the camera format of photo {g.photo.id} "
-                             f"(x={x[i]:.3f}, y={y[i]:.3f} mm; format {w:g} x {h:g} mm)")
-
-    ok = reason == ""
-    idx = np.flatnonzero(ok)
+        inputs = np.asarray(points_ecef, float).reshape(-1, 3)
+        n = inputs.shape[0]
+    # every entry is written block by block (NaN where a point has no value)
     result = {
-        "ok": ok, "reason": reason,
-        "before": np.full((n, 3), np.nan), "after": np.full((n, 3), np.nan),
-        "d_enu": np.full((n, 3), np.nan),
-        **{k: np.full(n, np.nan) for k in ("refr1", "refr2", "dist1", "dist2", "zenith1",
-                                            "zenith2", "miss_before", "miss_after")},
+        "ok": None, "reason": np.full(n, "", dtype=object),
+        **{k: np.empty((n, 3)) for k in _VECTORS},
+        **{k: np.empty(n) for k in _SCALARS},
         "iterations": 0, "outside_table": 0,
     }
-    if idx.size == 0:
-        return result
+    run = _PairRun(g1, g2, options, result, image is not None, inputs)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for start in range(0, n, BLOCK_POINTS):
+            run.block(start, min(n, start + BLOCK_POINTS))
+    bad = run.bad
+    result["ok"] = ~bad
+    if bad.any():
+        for key in ("before", "after", "d_enu"):
+            result[key][bad] = np.nan
+    return result
 
-    mx1, my1, mx2, my2 = x1[idx], y1[idx], x2[idx], y2[idx]
-    sub_reason = reason[idx]
 
-    # 2. the uncorrected intersection of the straight measured rays
-    d1 = g1.ray(mx1, my1)
-    d2 = g2.ray(mx2, my2)
-    inter = intersect_rays(g1.centre, d1, g2.centre, d2)
-    _reject(sub_reason, ~((inter["t1"] > 0) & (inter["t2"] > 0)),
-            "point behind a camera (the measured rays meet behind a projection centre)")
-    min_sin = np.sin(np.radians(options.min_intersection_angle_deg))
-    flat_rays = inter["sin_angle"] < min_sin
-    if np.any(flat_rays & (sub_reason == "")):
-        for i in np.flatnonzero(flat_rays & (sub_reason == "")):
-            ang = np.degrees(np.arcsin(min(inter["sin_angle"][i], 1.0)))
-            sub_reason[i] = (f"rays nearly parallel: intersection angle {ang:.3f}° < "
-                             f"{options.min_intersection_angle_deg:g}° (ill-conditioned)")
-    before = inter["point"] if before_given is None else before_given[idx]
-    miss_before = inter["miss"]
+_VECTORS = ("before", "after", "d_enu")
+_SCALARS = ("refr1", "refr2", "dist1", "dist2", "zenith1", "zenith2", "miss_before",
+            "miss_after")
+#: the outputs of the stages: what a point rejected before a stage never gets
+_STAGE_B = ("before", "miss_before", "dist1", "dist2")
+_STAGE_C = ("after", "d_enu", "miss_after", "zenith1", "zenith2", "refr1", "refr2")
 
-    # 3. lens distortion
-    ux1, uy1, ux2, uy2 = mx1, my1, mx2, my2
-    if options.distortion:
-        outs = []
-        for g, mx, my, label in ((g1, mx1, my1, 1), (g2, mx2, my2, 2)):
-            dx, dy, conv = g.camera.distortion.undistort(mx - g.pp[0], my - g.pp[1])
-            _reject(sub_reason, ~conv,
-                    f"lens distortion removal did not converge in photo {g.photo.id}")
-            outs.append((dx + g.pp[0], dy + g.pp[1]))
-            result["outside_table"] += int(np.count_nonzero(
-                g.camera.distortion.outside_table(np.hypot(mx - g.pp[0], my - g.pp[1]))))
-        (ux1, uy1), (ux2, uy2) = outs
-    e1 = g1.ray(ux1, uy1)
-    e2 = g2.ray(ux2, uy2)
-    dist1 = _nadir_angle(d1, g1.nadir) - _nadir_angle(e1, g1.nadir)
-    dist2 = _nadir_angle(d2, g2.nadir) - _nadir_angle(e2, g2.nadir)
 
-    good = sub_reason == ""
-    sel = np.flatnonzero(good)
-    e1, e2 = e1[sel], e2[sel]
-    model = options.model
+class _Block:
+    """The points of one block still in the running: their global indices and the
+    rejection bookkeeping (the first reason of a point wins)."""
 
-    def angles(point):
-        lon, lat, h = geodesy.ecef_to_geodetic(point)
-        z1 = zenith_angles(point, lon, lat, h, g1, options.zenith)
-        z2 = zenith_angles(point, lon, lat, h, g2, options.zenith)
-        h_msl = h - und
-        lam1 = np.asarray(model.angle(z1, g1.height_msl_m, h_msl), float)
-        lam2 = np.asarray(model.angle(z2, g2.height_msl_m, h_msl), float)
-        return z1, z2, lam1, lam2, h
+    def __init__(self, run, start, stop):
+        self.run = run
+        self.where = slice(start, stop)        # a slice while no point is dropped
+        self.index = None
+        self.size = stop - start
+        self.bad = None                        # None: no point rejected yet
 
-    def curvature(direction, g, h):
-        if not options.earth_curvature:
-            return 0.0
-        r_equiv = g.f * np.tan(_nadir_angle(direction, g.nadir))
-        return curvature_angle_rad(r_equiv, g.photo.h_m - h, g.f, options.earth_radius_m)
+    def global_index(self):
+        if self.index is None:
+            self.index = np.arange(self.where.start, self.where.stop)
+        return self.index
 
-    if options.method == "rigorous":
-        point = intersect_rays(g1.centre, e1, g2.centre, e2)["point"]
-        moving = np.ones(sel.size, bool)
+    def reject(self, mask, text):
+        """Reject the points of ``mask`` that have no reason yet; ``text`` is a
+        string or a function of the local index."""
+        new = mask if self.bad is None else mask & ~self.bad
+        if not new.any():
+            return
+        self.bad = new.copy() if self.bad is None else self.bad | new
+        local = np.flatnonzero(new)
+        gi = self.global_index()[local]
+        reason = self.run.result["reason"]
+        for i, g in zip(local, gi):
+            reason[g] = text if isinstance(text, str) else text(i)
+        self.run.bad[gi] = True
+
+    def compact(self, unwritten):
+        """Drop the rejected points, whose entries ``unwritten`` become NaN; returns
+        the local selection (None: all kept)."""
+        if self.bad is None:
+            return None
+        gone = self.global_index()[self.bad]
+        for key in unwritten:
+            self.run.result[key][gone] = np.nan
+        keep = np.flatnonzero(~self.bad)
+        self.index = self.global_index()[keep]
+        self.where = self.index
+        self.bad = None
+        self.size = keep.size
+        return keep
+
+
+class _PairRun:
+    """The state of one correct_pair call, filled block by block."""
+
+    def __init__(self, g1, g2, options, result, image_mode, inputs):
+        self.g1, self.g2 = g1, g2
+        self.options = options
+        self.result = result
+        self.image_mode = image_mode
+        self.inputs = inputs
+        self.bad = np.zeros(result["reason"].size, bool)
+        self.und = float(options.geoid_undulation_m)
+        self.min_sin = np.sin(np.radians(options.min_intersection_angle_deg))
+        self.base = tuple(_const(b) for b in g2.centre - g1.centre)          # B
+        self.mid = tuple(_const(m) for m in 0.5 * (g1.centre + g2.centre))   # C1 + B/2
+
+    def put(self, key, where, *values):
+        arr = self.result[key]
+        if len(values) == 1:
+            arr[where] = values[0]
+        else:
+            for k, v in enumerate(values):
+                arr[where, k] = v
+
+    # ---------------------------------------------------------------- one block
+    def _reject_inputs(self, blk, x1, y1, x2, y2):
+        for name, arr in (("X1", x1), ("Y1", y1), ("X2", x2), ("Y2", y2)):
+            blk.reject(~np.isfinite(arr), f"missing or NaN image coordinate {name}")
+        self._reject_format(blk, x1, y1, x2, y2)
+
+    def _reject_format(self, blk, x1, y1, x2, y2):
+        for g, x, y in ((self.g1, x1, y1), (self.g2, x2, y2)):
+            w, h = g.camera.format_mm
+            blk.reject(outside_format(g.camera.format_mm, x, y),
+                       lambda i, g=g, x=x, y=y, w=w, h=h: (
+                           f"image point outside the camera format of photo {g.photo.id} "
+                           f"(x={x[i]:.3f}, y={y[i]:.3f} mm; format {w:g} x {h:g} mm)"))
+
+    def block(self, start, stop):
+        g1, g2, opt = self.g1, self.g2, self.options
+        blk = _Block(self, start, stop)
+
+        # 1. measured image coordinates
+        if self.image_mode:
+            x1, y1, x2, y2 = (a[start:stop] for a in self.inputs)
+            if not (g1.within_format(x1, y1) and g2.within_format(x2, y2)):
+                self._reject_inputs(blk, x1, y1, x2, y2)
+            given = None
+        else:
+            given = self.inputs[start:stop]
+            blk.reject(~np.all(np.isfinite(given), axis=1), "point has no finite 3D position")
+            x1, y1, front1 = object_to_image(g1.r, g1.centre, g1.f, g1.pp, given)
+            x2, y2, front2 = object_to_image(g2.r, g2.centre, g2.f, g2.pp, given)
+            blk.reject(~front1, f"point behind camera of photo {g1.photo.id}")
+            blk.reject(~front2, f"point behind camera of photo {g2.photo.id}")
+            self._reject_format(blk, x1, y1, x2, y2)
+        keep = blk.compact(_STAGE_B + _STAGE_C)
+        if keep is not None:
+            if keep.size == 0:
+                return
+            x1, y1, x2, y2 = x1[keep], y1[keep], x2[keep], y2[keep]
+            if given is not None:
+                given = given[keep]
+        self.result["iterations"] = max(self.result["iterations"], 1)
+
+        # 2. the uncorrected intersection of the straight measured rays
+        u1, v1 = g1.relative(x1, y1)
+        u2, v2 = g2.relative(x2, y2)
+        d1 = g1.ray_xyz(u1, v1)
+        d2 = g2.ray_xyz(u2, v2)
+        bx, by, bz, miss_before, t1, t2, sin_angle, dd1, dd2 = intersect_components(
+            g1.centre, d1, g2.centre, d2)
+        if not (t1.min() > 0 and t2.min() > 0):
+            blk.reject(~((t1 > 0) & (t2 > 0)),
+                       "point behind a camera (the measured rays meet behind a projection "
+                       "centre)")
+        if not sin_angle.min() >= self.min_sin:
+            blk.reject(sin_angle < self.min_sin,
+                       lambda i: (f"rays nearly parallel: intersection angle "
+                                  f"{np.degrees(np.arcsin(min(sin_angle[i], 1.0))):.3f}° < "
+                                  f"{opt.min_intersection_angle_deg:g}° (ill-conditioned)"))
+        if given is not None:
+            bx, by, bz = given[:, 0], given[:, 1], given[:, 2]
+
+        # 3. lens distortion
+        if opt.distortion:
+            und_uv = []
+            for g, u, v in ((g1, u1, v1), (g2, u2, v2)):
+                dist = g.camera.distortion
+                du, dv, conv = dist.undistort(u, v)
+                if not conv.all():
+                    blk.reject(~conv, "lens distortion removal did not converge in photo "
+                                      f"{g.photo.id}")
+                r2 = u * u + v * v
+                if dist.outside_table(np.sqrt(r2.max())):   # True beyond a table's end
+                    self.result["outside_table"] += int(np.count_nonzero(
+                        dist.outside_table(np.sqrt(r2))))
+                und_uv.append((du, dv))
+            (eu1, ev1), (eu2, ev2) = und_uv
+            e1 = g1.ray_xyz(eu1, ev1)
+            e2 = g2.ray_xyz(eu2, ev2)
+        else:
+            e1, e2 = d1, d2
+        ray1 = g1.toward_nadir_xyz(e1)
+        ray2 = g2.toward_nadir_xyz(e2)
+        if opt.distortion:
+            dist1 = g1.nadir_angle_xyz(d1, dd1) - _arccos(ray1[2])
+            dist2 = g2.nadir_angle_xyz(d2, dd2) - _arccos(ray2[2])
+        else:
+            dist1 = dist2 = np.zeros(blk.size)
+        where = blk.where
+        self.put("before", where, bx, by, bz)
+        self.put("miss_before", where, miss_before)
+        self.put("dist1", where, dist1)
+        self.put("dist2", where, dist2)
+
+        keep = blk.compact(_STAGE_C)
+        if keep is not None:
+            if keep.size == 0:
+                return
+            ray1, ray2 = (tuple(None if a is None else
+                                (tuple(c[keep] for c in a) if isinstance(a, tuple) else a[keep])
+                                for a in ray) for ray in (ray1, ray2))
+            e1 = tuple(a[keep] for a in e1)
+            e2 = tuple(a[keep] for a in e2)
+            bx, by, bz = bx[keep], by[keep], bz[keep]
+            dist1, dist2 = dist1[keep], dist2[keep]
+
+        # 4. refraction (and curvature): rigorous iteration or Genov's linearization
+        sb, cb, clb, slb, wb = geodesy.ellipsoid_normal(bx, by, bz, steps=1, height=False)
+        if opt.method == "rigorous":
+            ax, ay, az, out = self._rigorous(blk, e1, e2, ray1, ray2, sb, cb, wb)
+        else:
+            before = np.stack([bx, by, bz], axis=-1)
+            after, miss_after, (z1, z2, lam1, lam2) = _genov(
+                g1, g2, before, np.stack(e1, axis=-1), np.stack(e2, axis=-1), dist1, dist2,
+                lambda point: _angles(point, g1, g2, opt),
+                lambda direction, g, h: _curvature(direction, g, h, opt))
+            ax, ay, az = after[:, 0], after[:, 1], after[:, 2]
+            out = {"miss_after": miss_after, "zenith1": z1, "zenith2": z2,
+                   "refr1": lam1, "refr2": lam2}
+
+        # 5. assemble: the correction in ENU at the uncorrected point
+        dx, dy, dz = ax - bx, ay - by, az - bz
+        horiz = clb * dx + slb * dy
+        where = blk.where
+        self.put("after", where, ax, ay, az)
+        self.put("d_enu", where, clb * dy - slb * dx, cb * dz - sb * horiz, cb * horiz + sb * dz)
+        for key, value in out.items():
+            self.put(key, where, value)
+
+    # ------------------------------------------------------- rigorous iteration
+    def _lambda(self, g, look, dot, nrm2, h_msl, hg_part):
+        """Refraction angle of the rays whose chord to camera ``g`` has squared length
+        ``nrm2`` and projection ``dot`` on the ellipsoid normal; returns (λ, Z), Z None
+        where it was not needed (the fast table path: Z is taken at the end)."""
+        if look is not None:
+            tz = np.sqrt(np.maximum(nrm2 - dot * dot, 0.0)) / dot
+            lam, inside = look.angle(tz, hg_part)
+            if inside is None:
+                return lam, None
+            o = np.flatnonzero(~inside)        # beyond the table: the model itself
+            z = _zenith_from(dot[o], nrm2[o])
+            lam[o] = np.broadcast_to(np.asarray(self.options.model.angle(
+                z, g.height_msl_m, h_msl[o]), float), z.shape)
+            return lam, None
+        z = _zenith_from(dot, nrm2)
+        lam = np.asarray(self.options.model.angle(z, g.height_msl_m, h_msl), float)
+        return np.broadcast_to(lam, z.shape), z
+
+    def _rigorous(self, blk, e1, e2, ray1, ray2, s_lat, c_lat, w_lat):
+        """Iterate λ at the current point, turn, re-intersect (module docstring, 4.).
+
+        ``e1``, ``e2``: the undistorted ray components of the block's points,
+        ``ray1``, ``ray2`` what :meth:`_PhotoGeometry.toward_nadir_xyz` made of them;
+        ``s_lat``, ``c_lat``, ``w_lat``: sine and cosine of the geodetic latitude of
+        the uncorrected points and sqrt(1 − e² sin²φ) there (the start of the
+        trigonometry-free latitude steps: one Bowring step from a latitude a few
+        metres off is exact to 1e-14 rad, see geodesy.ellipsoid_up).
+        Returns the corrected point components and the per-point outputs.
+
+        Algebra: the turned ray i is c_i = u_i + τ_i q_i (u unit, q its unit
+        perpendicular toward nadir, τ = tan λ), so with the base B = C2 − C1 the
+        intersection of :func:`intersection.intersect_rays` needs a = 1 + τ1²|q1|²,
+        c = 1 + τ2²|q2|², b = c1·c2, c1·B = u1·B + τ1 q1·B, c2·B = u2·B + τ2 q2·B (the
+        dot products with B are computed once), and the midpoint is
+        C1 + B/2 + h1 c1 + h2 c2 with h = t/2.
+        """
+        g1, g2, opt = self.g1, self.g2, self.options
+        model = opt.model
+        (u1, q1, _, qq1), (u2, q2, _, qq2) = ray1, ray2
+        curv = opt.earth_curvature
+        if curv:
+            re1 = g1.f * np.tan(g1.nadir_angle_xyz(e1))
+            re2 = g2.f * np.tan(g2.nadir_angle_xyz(e2))
+        else:
+            re1 = re2 = None
+        geocentric = opt.zenith == "geocentric"
+        look1 = look2 = None
+        if geocentric:
+            look1 = _RaytraceLookup.get(model, g1.height_msl_m)
+            look2 = _RaytraceLookup.get(model, g2.height_msl_m)
+        Bx, By, Bz = self.base
+        Mx, My, Mz = self.mid
+        (C1x, C1y, C1z), (C2x, C2y, C2z) = g1.c, g2.c
+        m = blk.size
+        ub1 = u1[0] * Bx + u1[1] * By + u1[2] * Bz
+        qb1 = q1[0] * Bx + q1[1] * By + q1[2] * Bz
+        ub2 = u2[0] * Bx + u2[1] * By + u2[2] * Bz
+        qb2 = q2[0] * Bx + q2[1] * By + q2[2] * Bz
+        # the straight undistorted rays (λ = 0): the start of the iteration
+        b = u1[0] * u2[0] + u1[1] * u2[1] + u1[2] * u2[2]
+        inv = 0.5 / (1.0 - b * b)
+        h1 = (ub1 - b * ub2) * inv
+        h2 = (b * ub1 - ub2) * inv
+        px = Mx + h1 * u1[0] + h2 * u2[0]
+        py = My + h1 * u1[1] + h2 * u2[1]
+        pz = Mz + h1 * u1[2] + h2 * u2[2]
+        fin = None
+        moving_final = None
+        wmap = None                              # working set -> block index (None: all)
+        tol2 = opt.tolerance_m * opt.tolerance_m
+        und = self.und
         it = 0
         while True:
             it += 1
-            z1, z2, lam1, lam2, h = angles(point)
-            c1 = turn_toward(e1, g1.nadir, lam1 - curvature(e1, g1, h))
-            c2 = turn_toward(e2, g2.nadir, lam2 - curvature(e2, g2, h))
-            after = intersect_rays(g1.centre, c1, g2.centre, c2)
-            step = np.linalg.norm(after["point"] - point, axis=1)
-            point = after["point"]
-            moving = step >= options.tolerance_m
-            if not np.any(moving) or it >= options.max_iterations:
+            s_lat, c_lat, upx, upy, h, w_lat = geodesy.ellipsoid_up(
+                px, py, pz, s_lat, c_lat, w=w_lat)
+            h_msl = h - und if und else h
+            if geocentric:
+                hp1 = hp2 = None
+                if look1 is not None:
+                    hp1 = look1.height_part(h_msl)
+                if look2 is not None:
+                    hp2 = hp1 if look2.same_heights(look1) else look2.height_part(h_msl)
+                cx, cy, cz = C1x - px, C1y - py, C1z - pz
+                dot1 = cx * upx + cy * upy + cz * s_lat
+                nrm1 = cx * cx + cy * cy + cz * cz
+                lam1, z1 = self._lambda(g1, look1, dot1, nrm1, h_msl, hp1)
+                cx, cy, cz = C2x - px, C2y - py, C2z - pz
+                dot2 = cx * upx + cy * upy + cz * s_lat
+                nrm2 = cx * cx + cy * cy + cz * cz
+                lam2, z2 = self._lambda(g2, look2, dot2, nrm2, h_msl, hp2)
+            else:
+                lon = np.degrees(np.arctan2(py, px))
+                lat = np.degrees(np.arctan2(s_lat, c_lat))
+                z1 = zenith_angles(None, lon, lat, h, g1, opt.zenith)
+                z2 = zenith_angles(None, lon, lat, h, g2, opt.zenith)
+                lam1 = np.broadcast_to(np.asarray(model.angle(z1, g1.height_msl_m, h_msl),
+                                                  float), z1.shape)
+                lam2 = np.broadcast_to(np.asarray(model.angle(z2, g2.height_msl_m, h_msl),
+                                                  float), z2.shape)
+                dot1 = nrm1 = dot2 = nrm2 = None
+            a1, a2 = lam1, lam2
+            if curv:
+                a1 = lam1 - curvature_angle_rad(re1, g1.photo.h_m - h, g1.f, opt.earth_radius_m)
+                a2 = lam2 - curvature_angle_rad(re2, g2.photo.h_m - h, g2.f, opt.earth_radius_m)
+            tau1 = np.tan(a1)
+            tau2 = np.tan(a2)
+            c1x, c1y, c1z = u1[0] + tau1 * q1[0], u1[1] + tau1 * q1[1], u1[2] + tau1 * q1[2]
+            c2x, c2y, c2z = u2[0] + tau2 * q2[0], u2[1] + tau2 * q2[1], u2[2] + tau2 * q2[2]
+            t = tau1 * tau1
+            a = 1.0 + (t if qq1 is None else t * qq1)
+            t = tau2 * tau2
+            c = 1.0 + (t if qq2 is None else t * qq2)
+            b = c1x * c2x + c1y * c2y + c1z * c2z
+            d = ub1 + tau1 * qb1                 # c1·B
+            e = ub2 + tau2 * qb2                 # c2·B
+            inv = 0.5 / (a * c - b * b)
+            h1 = (c * d - b * e) * inv
+            h2 = (b * d - a * e) * inv
+            nx = Mx + h1 * c1x + h2 * c2x
+            ny = My + h1 * c1y + h2 * c2y
+            nz = Mz + h1 * c1z + h2 * c2z
+            sx, sy, sz = nx - px, ny - py, nz - pz
+            moving = (sx * sx + sy * sy + sz * sz) >= tol2
+            px, py, pz = nx, ny, nz
+            n_moving = int(np.count_nonzero(moving))
+            last = n_moving == 0 or it >= opt.max_iterations
+            if not last and 4 * (moving.size - n_moving) < moving.size:
+                continue                         # (nearly) all still moving
+            # points leave the working set: their last values are the results
+            sel = slice(None) if last else np.flatnonzero(~moving)
+            h1s, h2s = h1[sel], h2[sel]
+            mx = 2.0 * (h1s * c1x[sel] - h2s * c2x[sel]) - Bx
+            my = 2.0 * (h1s * c1y[sel] - h2s * c2y[sel]) - By
+            mz = 2.0 * (h1s * c1z[sel] - h2s * c2z[sel]) - Bz
+            values = {"ax": px[sel], "ay": py[sel], "az": pz[sel], "h1": h1s, "h2": h2s,
+                      "lam1": lam1[sel], "lam2": lam2[sel],
+                      "miss": np.sqrt(mx * mx + my * my + mz * mz),
+                      "z1": z1[sel] if z1 is not None else _zenith_from(dot1[sel], nrm1[sel]),
+                      "z2": z2[sel] if z2 is not None else _zenith_from(dot2[sel], nrm2[sel])}
+            if last and wmap is None:
+                fin = values                     # the whole block at once: no copies
+                moving_final = moving
                 break
-        result["iterations"] = it
-        sub_sel_reason = sub_reason[sel]
-        _reject(sub_sel_reason, moving,
-                f"refraction iteration did not converge to {options.tolerance_m:g} m in "
-                f"{options.max_iterations} iterations")
-        _reject(sub_sel_reason, ~((after["t1"] > 0) & (after["t2"] > 0)),
-                "corrected rays meet behind a projection centre")
-        sub_reason[sel] = sub_sel_reason
-        miss_after = after["miss"]
-        after_pts = point
-    else:
-        after_pts, miss_after, (z1, z2, lam1, lam2) = _genov(
-            g1, g2, before[sel], e1, e2, dist1[sel], dist2[sel], angles, curvature)
-        result["iterations"] = 1
+            if fin is None:
+                fin = {k: np.empty(m) for k in values}
+                moving_final = np.zeros(m, bool)
+            dest = (sel if wmap is None else wmap[sel]) if not last else wmap
+            for k, v in values.items():
+                fin[k][dest] = v
+            if last:
+                moving_final[dest] = moving
+                break
+            go = np.flatnonzero(moving)
+            wmap = go if wmap is None else wmap[go]
+            u1, q1, u2, q2 = (tuple(a[go] for a in vec) for vec in (u1, q1, u2, q2))
+            qq1 = None if qq1 is None else qq1[go]
+            qq2 = None if qq2 is None else qq2[go]
+            ub1, qb1, ub2, qb2 = ub1[go], qb1[go], ub2[go], qb2[go]
+            px, py, pz, s_lat, c_lat = px[go], py[go], pz[go], s_lat[go], c_lat[go]
+            w_lat = w_lat[go]
+            if curv:
+                re1, re2 = re1[go], re2[go]
+        self.result["iterations"] = max(self.result["iterations"], it)
+        out = {"miss_after": fin["miss"], "zenith1": fin["z1"], "zenith2": fin["z2"],
+               "refr1": fin["lam1"], "refr2": fin["lam2"]}
+        # rejections are recorded after the outputs are taken (as before the blocks)
+        if moving_final.any():
+            blk.reject(moving_final,
+                       f"refraction iteration did not converge to {opt.tolerance_m:g} m in "
+                       f"{opt.max_iterations} iterations")
+        if not (fin["h1"].min() > 0 and fin["h2"].min() > 0):
+            blk.reject(~((fin["h1"] > 0) & (fin["h2"] > 0)),
+                       "corrected rays meet behind a projection centre")
+        return fin["ax"], fin["ay"], fin["az"], out
 
-    # assemble
-    lon_b, lat_b, _ = geodesy.ecef_to_geodetic(before[sel])
-    basis = geodesy.enu_basis(lon_b, lat_b)
-    d_enu = np.einsum("nji,nj->ni", basis, after_pts - before[sel])
-    full = idx[sel]
-    result["before"][idx] = before
-    result["after"][full] = after_pts
-    result["d_enu"][full] = d_enu
-    result["miss_before"][idx] = miss_before
-    result["miss_after"][full] = miss_after
-    result["dist1"][idx] = dist1
-    result["dist2"][idx] = dist2
-    result["zenith1"][full] = z1
-    result["zenith2"][full] = z2
-    result["refr1"][full] = lam1
-    result["refr2"][full] = lam2
-    reason[idx] = sub_reason
-    ok = reason == ""
-    result["ok"] = ok
-    for key in ("before", "after", "d_enu"):
-        result[key][~ok] = np.nan
-    return result
+
+def _arccos(c):
+    """arccos of a cosine clipped to [−1, 1] (rounding may leave it a little out)."""
+    if c.min(initial=0.0) >= -1.0 and c.max(initial=0.0) <= 1.0:
+        return np.arccos(c)
+    return np.arccos(np.minimum(np.maximum(c, -1.0), 1.0))
+
+
+def _zenith_from(dot, nrm2):
+    """Zenith angle (rad) from the chord's projection on the normal and its squared
+    length, as :func:`zenith_angles` (arccos of the clipped cosine)."""
+    return _arccos(dot / np.sqrt(nrm2))
+
+
+class _RaytraceLookup:
+    """The raytrace model's table of one camera height, looked up by tan Z.
+
+    ``RayTraceModel.angle`` takes Z and spends most of its time on per-call
+    conversions (broadcasting the camera height, rounding it, tan Z, clipping); in the
+    iteration tan Z comes without trigonometry from the chord, and the bilinear
+    interpolation here uses per-cell coefficients of the same table
+    (``RayTraceTable.k`` on its regular grid of tan Z and Hg; one more row and column
+    of cells carry the edge cells' linear extrapolation, so no index is clipped), so
+    λ is the same number to rounding.  Points outside the table (Z > 85°, Hg outside
+    its range, not below the camera) are flagged for the model itself.  Every
+    instance checks itself against ``model.angle`` on sample points when it is built
+    and is not used (None) when they disagree or the model is not the raytrace table
+    model.
+    """
+    _cache = {}
+
+    @classmethod
+    def get(cls, model, camera_height_m):
+        from . import refraction
+        if not isinstance(model, refraction.RayTraceModel):
+            return None
+        key = (id(model), float(camera_height_m))
+        hit = cls._cache.get(key)
+        if hit is not None and hit[0] is model:
+            return hit[1]
+        try:
+            look = cls(model, float(camera_height_m))
+            if not look._agrees(model):
+                look = None
+        except Exception:                                   # noqa: BLE001 - fall back
+            look = None
+        if len(cls._cache) > 64:
+            cls._cache.clear()
+        cls._cache[key] = (model, look)
+        return look
+
+    def __init__(self, model, camera_height_m):
+        tab = model.table(camera_height_m)
+        k = np.asarray(tab.k, float)
+        nz, nh = int(tab.nz), int(tab.nh)
+        if nh < 1 or nz < 1 or k.shape != (nz + 1, nh + 1):
+            raise ValueError("table layout")
+        self.ha = camera_height_m
+        self.inv_du = 1.0 / float(tab.du)
+        self.inv_dhg = _const(1.0 / float(tab.dhg))
+        self.hg0 = float(tab.hg0)
+        self.v0 = _const(-self.hg0 / float(tab.dhg))
+        self.hg_max = float(tab.hg_max)
+        self.tan_max = float(np.tan(tab.z_max))
+        self.ha_c = _const(camera_height_m)
+        self.inv_du_c = _const(self.inv_du)
+        self.nz, self.nh = nz, nh
+        self.width = _const_int(nh + 1)
+        k00, k01, k10, k11 = k[:-1, :-1], k[:-1, 1:], k[1:, :-1], k[1:, 1:]
+        c0, cu, cv, cuv = k00, k10 - k00, k01 - k00, k11 - k10 - k01 + k00
+        # extra row i = nz: the cell below continued (fu = 1 + fu')
+        c0 = np.vstack([c0, c0[-1:] + cu[-1:]])
+        cv = np.vstack([cv, cv[-1:] + cuv[-1:]])
+        cu = np.vstack([cu, cu[-1:]])
+        cuv = np.vstack([cuv, cuv[-1:]])
+        # extra column j = nh: the cell to the left continued (fv = 1 + fv')
+        c0 = np.hstack([c0, c0[:, -1:] + cv[:, -1:]])
+        cu = np.hstack([cu, cu[:, -1:] + cuv[:, -1:]])
+        cv = np.hstack([cv, cv[:, -1:]])
+        cuv = np.hstack([cuv, cuv[:, -1:]])
+        self.c0, self.cu, self.cv, self.cuv = (np.ascontiguousarray(a).ravel()
+                                               for a in (c0, cu, cv, cuv))
+
+    def same_heights(self, other):
+        return (other is not None and other.ha == self.ha and other.hg0 == self.hg0
+                and float(other.inv_dhg) == float(self.inv_dhg) and other.nh == self.nh
+                and other.hg_max == self.hg_max)
+
+    def height_part(self, hg):
+        """What depends on the ground height only (shared by the rays of one height)."""
+        v = hg * self.inv_dhg + self.v0
+        fl = np.floor(v)
+        j = fl.astype(np.intp)
+        fv = v - fl
+        lo, hi = hg.min(initial=np.inf), hg.max(initial=-np.inf)
+        ok = None
+        if not (lo >= self.hg0 and hi <= self.hg_max and hi < self.ha):
+            ok = (hg >= self.hg0) & (hg <= self.hg_max) & (hg < self.ha)
+        return j, fv, self.ha_c - hg, ok
+
+    def angle(self, tz, hg_part):
+        """λ (rad) at tan Z ``tz`` (NaN or negative: outside) and the heights of
+        ``hg_part``; returns (λ, inside) with inside None when all points are."""
+        j, fv, dh, ok = hg_part
+        # every index is in range when all points are inside (the padding row and
+        # column take tan Z = tan 85° and Hg = its maximum exactly)
+        all_in = ok is None and tz.min(initial=0.0) >= 0.0 and tz.max(initial=0.0) <= self.tan_max
+        mode = "raise" if all_in else "clip"
+        u = tz * self.inv_du_c
+        fl = np.floor(u)
+        fu = u - fl
+        idx = fl.astype(np.intp)
+        idx *= self.width
+        idx += j
+        c0 = np.take(self.c0, idx, mode=mode)
+        cu = np.take(self.cu, idx, mode=mode)
+        cv = np.take(self.cv, idx, mode=mode)
+        cuv = np.take(self.cuv, idx, mode=mode)
+        lam = (c0 + fu * (cu + fv * cuv) + fv * cv) * tz * dh
+        if all_in:
+            return lam, None
+        inside = (tz >= 0.0) & (tz <= self.tan_max)
+        return lam, inside if ok is None else inside & ok
+
+    def _agrees(self, model):
+        z = np.radians(np.array([0.0, 0.01, 1.0, 5.0, 17.3, 33.3, 51.0, 70.0, 84.9, 85.0]))
+        top = self.hg_max if self.hg_max < self.ha else min(self.hg_max, self.ha) - 1.0
+        hg = np.concatenate([np.linspace(self.hg0, top, 7), [self.hg0 + 0.37 * (top - self.hg0)]])
+        zz, hh = (a.ravel() for a in np.meshgrid(z, hg))
+        ref = np.asarray(model.angle(zz, self.ha, hh), float)
+        tz = np.tan(zz)
+        tz[zz == zz.max()] = self.tan_max
+        lam, inside = self.angle(tz, self.height_part(hh))
+        if inside is not None and not inside.all():
+            return False
+        return bool(np.all(np.abs(lam - ref) <= 1e-12 * np.abs(ref) + 1e-20))
+
+
+def _const_int(v):
+    return np.array(int(v), dtype=np.intp)
+
+
+def _angles(point, g1, g2, options):
+    """Zenith and refraction angles of both rays at ``point`` (N, 3) and its height."""
+    model = options.model
+    und = float(options.geoid_undulation_m)
+    lon, lat, h = geodesy.ecef_to_geodetic(point)
+    z1 = zenith_angles(point, lon, lat, h, g1, options.zenith)
+    z2 = zenith_angles(point, lon, lat, h, g2, options.zenith)
+    h_msl = h - und
+    lam1 = np.asarray(model.angle(z1, g1.height_msl_m, h_msl), float)
+    lam2 = np.asarray(model.angle(z2, g2.height_msl_m, h_msl), float)
+    return z1, z2, lam1, lam2, h
+
+
+def _curvature(direction, g, h, options):
+    """The Earth-curvature angle (§6) of rays ``direction`` (N, 3); 0 when off."""
+    if not options.earth_curvature:
+        return 0.0
+    r_equiv = g.f * np.tan(_nadir_angle(direction, g.nadir))
+    return curvature_angle_rad(r_equiv, g.photo.h_m - h, g.f, options.earth_radius_m)
 
 
 def _genov(g1, g2, before, e1, e2, dist1, dist2, angles, curvature):

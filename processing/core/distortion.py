@@ -397,7 +397,9 @@ class RadialTableDistortion(_Model):
     the caller must warn.  The mapping is purely radial: (x_d, y_d) = (x, y)·(r +
     Δr(r))/r.  ``undistort`` solves r + Δr(r) = r_d by Newton's method on the
     piecewise-linear function (exact once in the right segment), to |Δr|/f < 1e-10;
-    points where 1 + dΔr/dr <= 0 (not invertible) are flagged not converged.
+    points where 1 + dΔr/dr <= 0 (not invertible) are flagged not converged.  When
+    1 + dΔr/dr > 0 on every segment (the mapping is one-to-one) that root is looked up
+    directly in the inverse table through the distorted nodes r + Δr(r) instead.
     """
     name = "radial_table"
 
@@ -414,6 +416,14 @@ class RadialTableDistortion(_Model):
         self._d = dr_mm
         self._slope = np.diff(dr_mm) / np.diff(radius_mm)
         self.max_radius_mm = float(radius_mm[-1])
+        # where r + Δr(r) increases on every segment (every real lens) the inverse is
+        # the piecewise-linear function through the distorted nodes: undistort looks
+        # it up directly, the root Newton's method would converge to
+        deriv = 1.0 + self._slope
+        self._monotone = bool(np.all(deriv > 0))
+        self._rd_nodes = radius_mm + dr_mm
+        self._inv_deriv = 1.0 / deriv if self._monotone else None
+        self._grid = self._segment_grid() if self._monotone else None
 
     def outside_table(self, r_mm):
         """True where r (ideal radius, mm) is beyond the last tabulated radius."""
@@ -446,16 +456,71 @@ class RadialTableDistortion(_Model):
 
     def undistort(self, xd_mm, yd_mm, max_iter=MAX_ITER):
         """Distorted -> ideal (mm); (x, y, converged)."""
+        if self._grid is not None:
+            xd = np.asarray(xd_mm, dtype=float)
+            yd = np.asarray(yd_mm, dtype=float)
+            if xd.shape == yd.shape and xd.ndim:
+                rd = np.sqrt(xd * xd + yd * yd)    # (np.hypot is not vectorized)
+                if rd.min() > 0 and rd.max() < np.inf:       # (False with NaN)
+                    with np.errstate(all="ignore"):
+                        scale = self._scale_grid(rd)
+                    if scale.min() >= 0:                     # r >= 0: all converged
+                        return xd * scale, yd * scale, np.ones(xd.shape, dtype=bool)
         xd, yd = _xy(xd_mm, yd_mm)
         rd = np.hypot(xd, yd).ravel()
         with np.errstate(all="ignore"):
-            r, converged = self._solve_r(rd, max_iter)
+            if self._monotone:
+                r, converged = self._invert_r(rd)
+            else:
+                r, converged = self._solve_r(rd, max_iter)
         r = r.reshape(xd.shape)
         rd = rd.reshape(xd.shape)
         converged = converged.reshape(xd.shape) & (r >= 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(converged, np.where(rd > 0, r / rd, 1.0), np.nan)
         return xd * scale, yd * scale, converged
+
+    def _segment_grid(self):
+        """For the monotone inverse: r = α_s·r_d + β_s on segment s, so the scale
+        r/r_d = α_s + β_s/r_d; and a uniform grid over r_d whose cells hold at most one
+        interior distorted node, giving each cell's first segment and the node that
+        may follow inside it (a look-up instead of a binary search)."""
+        nodes = self._rd_nodes
+        nseg = len(self._slope)
+        alpha = self._inv_deriv
+        beta = self._r[:-1] - nodes[:-1] * alpha
+        interior = nodes[1:-1]                       # the nodes that switch segment
+        if interior.size == 0:
+            cell = 1.0
+        else:
+            gaps = np.diff(interior)
+            cell = float(gaps.min()) if gaps.size else float(max(interior[0], 1.0))
+            if not cell > 0:
+                return None
+        ncell = int(np.floor((interior[-1] if interior.size else 0.0) / cell)) + 2
+        if not 0 < ncell <= 100000 or interior.size and interior[0] < 0:
+            return None
+        start = cell * np.arange(ncell)
+        first = np.searchsorted(interior, start, side="right")     # segment at cell start
+        after = np.append(interior, np.inf)[first]                 # next node (or none)
+        return (1.0 / cell, first.astype(np.intp), after, alpha, beta, nseg)
+
+    def _scale_grid(self, rd):
+        """r/r_d of the monotone inverse on the grid, for 0 < r_d < inf."""
+        inv_cell, first, after, alpha, beta, _ = self._grid
+        c = (rd * inv_cell).astype(np.intp)
+        seg = np.take(first, c, mode="clip")
+        seg += rd >= np.take(after, c, mode="clip")
+        return np.take(alpha, seg) + np.take(beta, seg) / rd
+
+    def _invert_r(self, rd):
+        """Monotone table: r = r_i + (r_d − r_d,i)/(1 + slope_i) in the segment of the
+        distorted nodes r_d,i = r_i + Δr_i holding r_d (the last segment extrapolated);
+        exactly the root of r + Δr(r) = r_d, converged wherever r_d is finite."""
+        i = np.searchsorted(self._rd_nodes, rd, side="right") - 1
+        np.clip(i, 0, len(self._slope) - 1, out=i)
+        r = self._r[i] + (rd - self._rd_nodes[i]) * self._inv_deriv[i]
+        return r, np.isfinite(r)
 
     def _solve_r(self, rd, max_iter):
         r = rd.copy()

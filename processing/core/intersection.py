@@ -53,3 +53,41 @@ def intersect_rays(c1, d1, c2, d2):
     point = c1 + 0.5 * (p1 + p2)
     miss = np.linalg.norm(p1 - p2, axis=-1)
     return {"point": point, "miss": miss, "t1": t1, "t2": t2, "sin_angle": sin_angle}
+
+
+def intersect_components(c1, d1, c2, d2):
+    """:func:`intersect_rays` on separate coordinate arrays, for the hot path.
+
+    ``c1``, ``c2``: the two ray origins as 3-sequences of floats; ``d1``, ``d2``: the
+    directions as 3-tuples of equally shaped arrays (need not be unit).  The algebra
+    of :func:`intersect_rays` (relative to ``c1``, with B = c2 − c1 and h = t/2 the
+    midpoint is c1 + B/2 + h1·d1 + h2·d2) without (N, 3) temporaries.  Returns
+    ``(px, py, pz, miss, t1, t2, sin_angle, dd1, dd2)``: the midpoint, the miss
+    distance (m), the ray parameters in units of |d|, the sine of the angle between
+    the rays, and |d1|², |d2|².
+    """
+    d1x, d1y, d1z = d1
+    d2x, d2y, d2z = d2
+    bx, by, bz = (np.array(float(c2[k]) - float(c1[k])) for k in range(3))
+    mx, my, mz = (np.array(0.5 * (float(c1[k]) + float(c2[k]))) for k in range(3))
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    c = d2x * d2x + d2y * d2y + d2z * d2z
+    d = d1x * bx + d1y * by + d1z * bz            # = −d1·w of intersect_rays
+    e = d2x * bx + d2y * by + d2z * bz
+    den = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 0.5 / den
+        h1 = (c * d - b * e) * inv
+        h2 = (b * d - a * e) * inv
+        sin_angle = np.sqrt(np.maximum(den, 0.0) / (a * c))
+    p1x, p1y, p1z = h1 * d1x, h1 * d1y, h1 * d1z
+    p2x, p2y, p2z = h2 * d2x, h2 * d2y, h2 * d2z
+    px = mx + (p1x + p2x)
+    py = my + (p1y + p2y)
+    pz = mz + (p1z + p2z)
+    qx = 2.0 * (p1x - p2x) - bx
+    qy = 2.0 * (p1y - p2y) - by
+    qz = 2.0 * (p1z - p2z) - bz
+    miss = np.sqrt(qx * qx + qy * qy + qz * qz)
+    return px, py, pz, miss, 2.0 * h1, 2.0 * h2, sin_angle, a, c

@@ -59,6 +59,30 @@ def qgis_app():
     yield app
 
 
+@pytest.fixture
+def qgis_process(tmp_path):
+    """Run /usr/bin/qgis_process.bin as a user would: a temporary HOME (a fresh
+    profile), QGIS_PLUGINPATH holding a link ``stereo_refraction`` to this checkout,
+    the plugin enabled, offscreen.  Returns subprocess.run's result (text)."""
+    import subprocess
+
+    def run(*args, home=None):
+        home = home or tmp_path
+        env = dict(os.environ, HOME=str(home), QT_QPA_PLATFORM="offscreen")
+        plugins = home / "plugins"
+        plugins.mkdir(exist_ok=True)
+        link = plugins / "stereo_refraction"
+        if not link.exists():
+            link.symlink_to(ROOT)
+        env["QGIS_PLUGINPATH"] = str(plugins)
+        subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
+                       env=env, capture_output=True, check=False, timeout=120)
+        return subprocess.run(["/usr/bin/qgis_process.bin", *args], env=env,
+                              capture_output=True, text=True, timeout=600)
+
+    return run
+
+
 @pytest.fixture(scope="session")
 def qapp(qgis_app):
     """pytest-qt's application is the QgsApplication."""

@@ -5,13 +5,10 @@ are written here with the QGIS API.
 """
 import json
 import math
-import os
-import subprocess
 
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
@@ -246,20 +243,8 @@ def test_layer_without_crs_stops(qgis_app, tmp_path, sim):
         run({"INPUT": layer, "CAMERAS": cams, "OUTPUT": "memory:"})
 
 
-def qgis_process(*args, home):
-    env = dict(os.environ, HOME=str(home), QT_QPA_PLATFORM="offscreen")
-    plugins = home / "plugins"
-    plugins.mkdir(exist_ok=True)
-    if not (plugins / "stereo_refraction").exists():
-        (plugins / "stereo_refraction").symlink_to(ROOT)
-    env["QGIS_PLUGINPATH"] = str(plugins)
-    subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
-                   env=env, capture_output=True, timeout=120)
-    return subprocess.run(["/usr/bin/qgis_process.bin", *args], env=env,
-                          capture_output=True, text=True, timeout=600)
 
-
-def test_qgis_process_end_to_end(qgis_app, tmp_path, sim):
+def test_qgis_process_end_to_end(qgis_app, tmp_path, sim, qgis_process):
     from qgis.core import QgsVectorLayer
 
     def spoil(i, attrs, geom):
@@ -291,7 +276,8 @@ def test_qgis_process_end_to_end(qgis_app, tmp_path, sim):
     assert errs.max() < 0.02
 
 
-def test_qgis_process_bad_camera_file_fails_cleanly(qgis_app, tmp_path, sim):
+def test_qgis_process_bad_camera_file_fails_cleanly(qgis_app, tmp_path, sim,
+                                                    qgis_process):
     layer = make_layer(sim, tmp_path / "in.gpkg")
     out = tmp_path / "qp_out.gpkg"
     proc = qgis_process("run", "stereorefraction:correctpoints", "--",

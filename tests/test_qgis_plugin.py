@@ -3,13 +3,10 @@
 These tests need QGIS and fail (never skip) when it is missing.
 """
 import json
-import os
-import subprocess
 import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RHO = 206264.806
 
 
@@ -78,21 +75,8 @@ def test_bad_parameters_name_the_parameter(qgis_app, param, value):
     assert param in str(err.value)
 
 
-def qgis_process(*args, home):
-    env = dict(os.environ, HOME=str(home), QT_QPA_PLATFORM="offscreen")
-    plugins = home / "plugins"
-    plugins.mkdir(exist_ok=True)
-    link = plugins / "stereo_refraction"
-    if not link.exists():
-        link.symlink_to(ROOT)
-    env["QGIS_PLUGINPATH"] = str(plugins)
-    subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
-                   env=env, capture_output=True, check=False, timeout=120)
-    return subprocess.run(["/usr/bin/qgis_process.bin", *args], env=env,
-                          capture_output=True, text=True, timeout=600)
 
-
-def test_qgis_process_runs_standardpoints_json(tmp_path):
+def test_qgis_process_runs_standardpoints_json(tmp_path, qgis_process):
     out = tmp_path / "sp.csv"
     proc = qgis_process("run", "stereorefraction:standardpoints", "--json", "--",
                         "SCALE=1200000", "FOCAL_LENGTH=200", f"OUTPUT={out}", home=tmp_path)
@@ -106,7 +90,7 @@ def test_qgis_process_runs_standardpoints_json(tmp_path):
     assert out.exists() and len(out.read_text().strip().splitlines()) == 7
 
 
-def test_qgis_process_bad_focal_length_names_it(tmp_path):
+def test_qgis_process_bad_focal_length_names_it(tmp_path, qgis_process):
     proc = qgis_process("run", "stereorefraction:standardpoints", "--",
                         "FOCAL_LENGTH=-200", f"OUTPUT={tmp_path / 'x.csv'}", home=tmp_path)
     assert proc.returncode != 0

@@ -5,12 +5,9 @@ These tests need QGIS and fail (never skip) when it is missing.
 import csv
 import json
 import math
-import os
-import subprocess
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALG = "stereorefraction:refractionprofile"
 MODELS = ("raytrace", "kustin", "saastamoinen", "ardc", "none")
 COLUMNS = (["radius_mm", "nadir_deg", "zenith_deg"]
@@ -173,21 +170,8 @@ def test_bad_parameters_name_the_parameter(qgis_app, params, name):
     assert name in str(err.value)
 
 
-def qgis_process(*args, home):
-    env = dict(os.environ, HOME=str(home), QT_QPA_PLATFORM="offscreen")
-    plugins = home / "plugins"
-    plugins.mkdir(exist_ok=True)
-    link = plugins / "stereo_refraction"
-    if not link.exists():
-        link.symlink_to(ROOT)
-    env["QGIS_PLUGINPATH"] = str(plugins)
-    subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
-                   env=env, capture_output=True, check=False, timeout=120)
-    return subprocess.run(["/usr/bin/qgis_process.bin", *args], env=env,
-                          capture_output=True, text=True, timeout=600)
 
-
-def test_qgis_process_json_writes_the_csv(tmp_path):
+def test_qgis_process_json_writes_the_csv(tmp_path, qgis_process):
     out = tmp_path / "profile.csv"
     cams = camera_file(tmp_path, {"RMK30": RMK30})
     proc = qgis_process("run", ALG, "--json", "--", "ALTITUDE=240", "GROUND_HEIGHT=0",
@@ -208,7 +192,7 @@ def test_qgis_process_json_writes_the_csv(tmp_path):
     assert float(last["kustin_arcsec"]) == pytest.approx(481.3 * math.tan(z) / 240, rel=1e-6)
 
 
-def test_qgis_process_bad_altitude_names_it(tmp_path):
+def test_qgis_process_bad_altitude_names_it(tmp_path, qgis_process):
     proc = qgis_process("run", ALG, "--", "ALTITUDE=0", "FOCAL_LENGTH=153",
                         f"OUTPUT={tmp_path / 'x.csv'}", home=tmp_path)
     assert proc.returncode != 0

@@ -3,15 +3,12 @@
 These tests need QGIS and fail (never skip) when it is missing.
 """
 import json
-import os
-import subprocess
 
 import numpy as np
 import pytest
 
 from stereo_refraction.processing.core import cameras, simulate
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALG = "stereorefraction:simulatepair"
 FIELDS = ["left", "right", "x1", "y1", "x2", "y2", "x_ref", "y_ref", "z_ref"]
 
@@ -23,21 +20,6 @@ def run(params):
     return processing.run(ALG, params, context=QgsProcessingContext(),
                           feedback=QgsProcessingFeedback())
 
-
-def qgis_process(*args, home):
-    """qgis_process.bin with a temporary HOME and the plugin linked into it
-    (the recipe of tests/test_qgis_plugin.py)."""
-    env = dict(os.environ, HOME=str(home), QT_QPA_PLATFORM="offscreen")
-    plugins = home / "plugins"
-    plugins.mkdir(exist_ok=True)
-    link = plugins / "stereo_refraction"
-    if not link.exists():
-        link.symlink_to(ROOT)
-    env["QGIS_PLUGINPATH"] = str(plugins)
-    subprocess.run(["/usr/bin/qgis_process.bin", "plugins", "enable", "stereo_refraction"],
-                   env=env, capture_output=True, check=False, timeout=120)
-    return subprocess.run(["/usr/bin/qgis_process.bin", *args], env=env,
-                          capture_output=True, text=True, timeout=600)
 
 
 def test_algorithm_is_registered_with_help(qgis_app):
@@ -138,7 +120,7 @@ def test_bad_parameters_name_the_parameter(qgis_app, tmp_path, param, value):
     assert param in str(err.value)
 
 
-def test_qgis_process_writes_gpkg_and_json(tmp_path):
+def test_qgis_process_writes_gpkg_and_json(tmp_path, qgis_process):
     gpkg = tmp_path / "pts.gpkg"
     cams = tmp_path / "cams.json"
     proc = qgis_process("run", ALG, "--json", "--", "MISSION=kh9", "CENTER_LON=30",
@@ -166,7 +148,7 @@ def test_qgis_process_writes_gpkg_and_json(tmp_path):
     assert feat.GetField("left") == "L" and feat.GetField("right") == "R"
 
 
-def test_qgis_process_bad_grid_names_it(tmp_path):
+def test_qgis_process_bad_grid_names_it(tmp_path, qgis_process):
     proc = qgis_process("run", ALG, "--", "GRID=1", f"POINTS={tmp_path / 'p.gpkg'}",
                         f"CAMERAS={tmp_path / 'c.json'}", home=tmp_path)
     assert proc.returncode != 0

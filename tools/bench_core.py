@@ -13,28 +13,13 @@ The plugin folder is registered by path as the package ``stereo_refraction`` (as
 tests/conftest.py does); it never goes on ``sys.path``.
 """
 import argparse
-import importlib.util
 import json
-import os
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from register import register_package
 
-
-def _register_package():
-    if "stereo_refraction" in sys.modules:
-        return
-    spec = importlib.util.spec_from_file_location(
-        "stereo_refraction", os.path.join(ROOT, "__init__.py"),
-        submodule_search_locations=[ROOT])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["stereo_refraction"] = module
-    spec.loader.exec_module(module)
-
-
-_register_package()
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != ROOT]
+register_package()
 
 import numpy as np  # noqa: E402
 

@@ -8,19 +8,14 @@ undistortion by fixed-point iteration, ray-traced λ (the plugin's model, called
 point), geocentric zenith, rays turned toward nadir, least-squares re-intersection,
 iterated until the point moves < 0.1 mm.
 """
-import importlib.util
 import math
 import os
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-spec = importlib.util.spec_from_file_location("stereo_refraction",
-                                              os.path.join(ROOT, "__init__.py"),
-                                              submodule_search_locations=[ROOT])
-module = importlib.util.module_from_spec(spec)
-sys.modules["stereo_refraction"] = module
-spec.loader.exec_module(module)
+from register import register_package
+
+register_package()
 
 A, F = 6378137.0, 1 / 298.257223563
 E2 = F * (2 - F)

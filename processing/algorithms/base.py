@@ -41,6 +41,19 @@ class StereoAlgorithm(QgsProcessingAlgorithm):
     def createInstance(self):
         return type(self)()
 
+    def _read(self, parameters, context):
+        """Read and validate the parameters (subclasses); raise QgsProcessingException
+        naming the parameter when one is wrong."""
+        return {}
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS API)
+        """Reject bad values before the run, with the message of ``_read``."""
+        try:
+            self._read(parameters, context)
+        except QgsProcessingException as exc:
+            return False, str(exc)
+        return super().checkParameterValues(parameters, context)
+
 
 def require_positive(name, label, value):
     """Raise a QgsProcessingException naming the parameter unless value > 0."""

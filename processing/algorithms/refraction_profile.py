@@ -110,13 +110,6 @@ class RefractionProfileAlgorithm(StereoAlgorithm):
             self.WAVELENGTH: "Vacuum wavelength (nm, 300-1700) of the ray trace.",
         }[name]
 
-    def checkParameterValues(self, parameters, context):
-        try:
-            self._read(parameters, context)
-        except QgsProcessingException as exc:
-            return False, str(exc)
-        return super().checkParameterValues(parameters, context)
-
     @staticmethod
     def _given(parameters, name):
         value = parameters.get(name)

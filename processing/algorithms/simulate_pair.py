@@ -141,13 +141,6 @@ class SimulatePairAlgorithm(StereoAlgorithm):
             self.RMSE_UNCORRECTED, self.tr("3D RMSE of the uncorrected points (m)")))
 
     # ---------------------------------------------------------------- parameters
-    def checkParameterValues(self, parameters, context):
-        try:
-            self._read(parameters, context)
-        except QgsProcessingException as exc:
-            return False, str(exc)
-        return super().checkParameterValues(parameters, context)
-
     def _read(self, parameters, context):
         p = {
             "mission": self.parameterAsEnumString(parameters, self.MISSION, context),

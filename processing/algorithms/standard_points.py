@@ -82,13 +82,6 @@ class StandardPointsAlgorithm(StereoAlgorithm):
             optional=True, createByDefault=False))
         self.addOutput(QgsProcessingOutputString(self.TABLE, self.tr("Table (JSON rows)")))
 
-    def checkParameterValues(self, parameters, context):
-        try:
-            self._read(parameters, context)
-        except QgsProcessingException as exc:
-            return False, str(exc)
-        return super().checkParameterValues(parameters, context)
-
     def _read(self, parameters, context):
         p = {
             "scale": self.parameterAsDouble(parameters, self.SCALE, context),

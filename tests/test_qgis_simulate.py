@@ -153,3 +153,26 @@ def test_qgis_process_bad_grid_names_it(tmp_path, qgis_process):
                         f"CAMERAS={tmp_path / 'c.json'}", home=tmp_path)
     assert proc.returncode != 0
     assert "GRID" in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("mission", ["metric_camera", "kh9", "aerial"])
+@pytest.mark.parametrize("image", [True, False], ids=["image-mode", "point-mode"])
+def test_simulatepair_then_correctpoints_recovers_truth_to_1_percent(qgis_app, tmp_path,
+                                                                      mission, image):
+    import processing
+    from qgis.core import QgsProcessingContext, QgsProcessingFeedback
+
+    cams = str(tmp_path / "pair.json")
+    pts = str(tmp_path / "pts.gpkg")
+    sim = run({"MISSION": mission, "CENTER_LON": 25.0, "CENTER_LAT": -12.0, "GRID": 9,
+               "TILT_DEG": 1.0, "GROUND_HEIGHT": 300.0, "POINTS": pts, "CAMERAS": cams})
+    params = {"INPUT": pts, "CAMERAS": cams, "LEFT_FIELD": "left", "RIGHT_FIELD": "right",
+              "CHECK_X_FIELD": "x_ref", "CHECK_Y_FIELD": "y_ref", "CHECK_Z_FIELD": "z_ref",
+              "OUTPUT": "memory:"}
+    if image:
+        params.update(X1_FIELD="x1", Y1_FIELD="y1", X2_FIELD="x2", Y2_FIELD="y2")
+    res = processing.run("stereorefraction:correctpoints", params,
+                         context=QgsProcessingContext(), feedback=QgsProcessingFeedback())
+    assert res["POINTS_CORRECTED"] == sim["N_POINTS"]
+    assert res["RMSE_BEFORE"] == pytest.approx(sim["RMSE_UNCORRECTED"], rel=1e-3)
+    assert res["RMSE_AFTER"] < 0.01 * res["RMSE_BEFORE"]

@@ -74,16 +74,23 @@ WHY_THEY_DIFFER = (
     "cannot change). Trust the rigorous columns; the published ones reproduce the paper.")
 
 
+def _num(value, fmt):
+    """Format a number; a negative zero after rounding prints as 0."""
+    text = fmt.format(value)
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
 def standard_points_section(t, fmt="{:.2f}"):
     """The standard points as in the paper's tables, both methods side by side."""
     rows = []
     for i in range(len(t["point"])):
         rows.append([int(t["point"][i])]
-                    + [f"{t[k][i]:.1f}" for k in ("x1", "y1", "x2", "y2")]
-                    + [f"{t[k][i] * RHO_ARCSEC:.3f}" for k in ("l1x", "l1y", "l2x", "l2y")]
-                    + [fmt.format(t[k][i]) for k in ("genov_dx", "genov_dy", "genov_dz")]
-                    + [fmt.format(t[k][i]) for k in
-                       ("rigorous_dx", "rigorous_dy", "rigorous_dz", "rigorous_miss")])
+                    + [_num(t[k][i], "{:.1f}") for k in ("x1", "y1", "x2", "y2")]
+                    + [_num(t[k][i] * RHO_ARCSEC, "{:.3f}") for k in
+                       ("l1x", "l1y", "l2x", "l2y")]
+                    + [_num(t[k][i], fmt) for k in ("genov_dx", "genov_dy", "genov_dz",
+                                                    "rigorous_dx", "rigorous_dy",
+                                                    "rigorous_dz", "rigorous_miss")])
     headers = ["no.", "x1 mm", "y1 mm", "x2 mm", "y2 mm", "λ1x ″", "λ1y ″", "λ2x ″", "λ2y ″",
                "ΔRx m", "ΔRy m", "ΔRz m", "dx m", "dy m", "dz m", "miss m"]
     classes = [""] * 9 + ["pub"] * 3 + ["rig"] * 4
@@ -104,7 +111,7 @@ def standard_points_plot(t):
     ax.set_xticks(idx)
     ax.set_xticklabels([f"point {int(p)}" for p in t["point"]])
     ax.set_ylabel("height correction dz (m, down)")
-    ax.legend()
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, frameon=False)
     ax.grid(axis="y", alpha=.3)
     return figure_to_img(fig, "height corrections of the standard points")
 

@@ -25,7 +25,8 @@ def test_provider_loads_and_lists_its_algorithms(qgis_app):
     assert provider is not None
     assert provider.name() == "Stereo refraction"
     ids = {a.id() for a in provider.algorithms()}
-    assert "stereorefraction:standardpoints" in ids
+    assert ids == {"stereorefraction:standardpoints", "stereorefraction:correctpoints",
+                   "stereorefraction:refractionprofile", "stereorefraction:simulatepair"}
     for alg in provider.algorithms():
         assert alg.shortHelpString().strip(), alg.id()
         assert alg.createInstance().name() == alg.name()

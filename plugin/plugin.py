@@ -42,7 +42,6 @@ class StereoRefractionPlugin:
         main_window = self.iface.mainWindow()
         self.menu = QMenu(MENU, main_window)
         self.menu.setObjectName("stereoRefractionMenu")
-        self.menu.setIcon(QIcon(ICON))
         for alg in sorted(self.provider.algorithms(), key=lambda a: a.displayName()):
             action = QAction(alg.icon(), alg.displayName() + "…", main_window)
             action.setObjectName("stereorefraction_" + alg.name())

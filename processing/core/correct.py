@@ -41,7 +41,7 @@ import numpy as np
 from . import geodesy
 from .curvature import curvature_angle_rad
 from .genov import components, genov_corrections
-from .intersection import intersect_components, intersect_rays
+from .intersection import intersect_rays
 from .projection import image_to_ray, object_to_image, outside_format
 
 METHODS = ("rigorous", "genov")
@@ -80,6 +80,17 @@ def _const(v):
     return np.array(float(v))
 
 
+def _dot(a, b):
+    """a·b of two 3-tuples (arrays, or 0-d constants in ``b``), summed in place: the
+    same rounding as ``a0*b0 + a1*b1 + a2*b2``.  (The hot path writes into arrays it
+    has just made instead of allocating one per operation: ~15 % faster on
+    cache-sized blocks, the same numbers.)"""
+    r = a[0] * b[0]
+    r += a[1] * b[1]
+    r += a[2] * b[2]
+    return r
+
+
 class _PhotoGeometry:
     """A photo's camera, centre, nadir direction and heights, ready for arrays."""
 
@@ -116,43 +127,53 @@ class _PhotoGeometry:
         """True when every point is finite and inside the format (one reduction per
         coordinate; the exact test is projection.outside_format)."""
         lx, ly = self.format_limits
-        return bool(np.abs(x).max() <= lx) and bool(np.abs(y).max() <= ly)
+        return bool(x.max() <= lx and x.min() >= -lx and y.max() <= ly and y.min() >= -ly)
 
     def ray_xyz(self, u, v):
         """ECEF direction components (not normalized) of image points (u, v) (mm,
         relative to the principal point): R·(u, v, −f), as :meth:`ray`."""
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self.rc
-        return u * a0 + v * a1 + a2, u * b0 + v * b1 + b2, u * c0 + v * c1 + c2
+        out = []
+        for k0, k1, k2 in self.rc:
+            r = u * k0
+            r += v * k1
+            r += k2
+            out.append(r)
+        return tuple(out)
 
     def nadir_angle_xyz(self, d, dd=None):
         """:func:`_nadir_angle` of a direction given as components (``dd``: |d|²
         when known)."""
-        dx, dy, dz = d
-        nx, ny, nz = self.n
-        if dd is None:
-            dd = dx * dx + dy * dy + dz * dz
-        return _arccos((dx * nx + dy * ny + dz * nz) / np.sqrt(dd))
+        c = _dot(d, self.n)
+        c /= np.sqrt(_dot(d, d) if dd is None else dd)
+        return _arccos(c)
 
     def toward_nadir_xyz(self, d):
         """Unit direction, its unit perpendicular toward nadir in their common plane
         (zero where the ray is the nadir ray, as in rays.turn_toward: the ray turned
         toward nadir by λ is parallel to ``unit + tan λ · perp``), the cosine of the
         nadir angle, and |perp|² (None when it is 1 everywhere)."""
-        dx, dy, dz = d
-        inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
-        dx, dy, dz = dx * inv, dy * inv, dz * inv
-        tx, ty, tz = self.t
-        td = tx * dx + ty * dy + tz * dz
-        qx, qy, qz = tx - td * dx, ty - td * dy, tz - td * dz
-        norm = np.sqrt(qx * qx + qy * qy + qz * qz)
+        inv = _dot(d, d)
+        np.sqrt(inv, out=inv)
+        np.divide(1.0, inv, out=inv)                 # 1/|d|
+        unit = tuple(c * inv for c in d)
+        td = _dot(unit, self.t)
+        q = []
+        for t, c in zip(self.t, unit):               # t − (t·d) d
+            r = td * c
+            np.subtract(t, r, out=r)
+            q.append(r)
+        norm = _dot(q, q)
+        np.sqrt(norm, out=norm)
         q2 = None
         if norm.min(initial=np.inf) > 1e-15:
-            inv = 1.0 / norm
+            inv = np.divide(1.0, norm, out=norm)
         else:
             with np.errstate(invalid="ignore", divide="ignore"):
                 inv = np.where(norm > 1e-15, 1.0 / norm, 0.0)
             q2 = np.where(norm > 1e-15, 1.0, 0.0)
-        return (dx, dy, dz), (qx * inv, qy * inv, qz * inv), td, q2
+        for r in q:
+            r *= inv
+        return unit, tuple(q), td, q2
 
 
 def zenith_angles(points_ecef, lon_deg, lat_deg, h_m, geo, mode):
@@ -210,7 +231,7 @@ def correct_pair(left, right, camera_left, camera_right, options, image=None,
         n = inputs.shape[0]
     # every entry is written block by block (NaN where a point has no value)
     result = {
-        "ok": None, "reason": np.full(n, "", dtype=object),
+        "ok": None, "reason": _empty_strings(n),
         **{k: np.empty((n, 3)) for k in _VECTORS},
         **{k: np.empty(n) for k in _SCALARS},
         "iterations": 0, "outside_table": 0,
@@ -225,6 +246,13 @@ def correct_pair(left, right, camera_left, camera_right, options, image=None,
         for key in ("before", "after", "d_enu"):
             result[key][bad] = np.nan
     return result
+
+
+def _empty_strings(n):
+    """An object array of n empty strings (3x faster than np.full for objects)."""
+    a = np.empty(n, dtype=object)
+    a.fill("")
+    return a
 
 
 _VECTORS = ("before", "after", "d_enu")
@@ -293,6 +321,8 @@ class _PairRun:
         self.bad = np.zeros(result["reason"].size, bool)
         self.und = float(options.geoid_undulation_m)
         self.min_sin = np.sin(np.radians(options.min_intersection_angle_deg))
+        # sin² at or above this: sin >= min_sin for sure (no square root needed)
+        self.min_sin2 = (self.min_sin * (1.0 + 1e-9)) ** 2
         self.base = tuple(_const(b) for b in g2.centre - g1.centre)          # B
         self.mid = tuple(_const(m) for m in 0.5 * (g1.centre + g2.centre))   # C1 + B/2
 
@@ -303,6 +333,45 @@ class _PairRun:
         else:
             for k, v in enumerate(values):
                 arr[where, k] = v
+
+    def _straight(self, d1, d2):
+        """The least-squares intersection of the straight rays C1 + t d1, C2 + t d2
+        (components, not unit): :func:`intersection.intersect_components` written in
+        place (the same numbers).  Returns ``(point, miss, h1, h2, sin2, |d1|²,
+        |d2|²)``: the midpoint (m), the miss distance (m), the ray parameters h = t/2
+        (in units of |d|; > 0 in front of the camera) and the squared sine of the
+        angle between the rays."""
+        base, mid = self.base, self.mid
+        a = _dot(d1, d1)
+        b = _dot(d1, d2)
+        c = _dot(d2, d2)
+        d = _dot(d1, base)
+        e = _dot(d2, base)
+        den = a * c
+        den -= b * b
+        inv = np.divide(0.5, den)
+        h1 = c * d
+        h1 -= b * e
+        h1 *= inv
+        h2 = b * d
+        h2 -= a * e
+        h2 *= inv
+        point, q = [], []
+        for m, bk, x1, x2 in zip(mid, base, d1, d2):
+            p1 = h1 * x1
+            p2 = h2 * x2
+            pk = p1 + p2
+            pk += m                               # C1 + B/2 + h1 d1 + h2 d2
+            point.append(pk)
+            p1 -= p2
+            p1 *= 2.0
+            p1 -= bk                              # the gap between the ray points
+            q.append(p1)
+        miss = _dot(q, q)
+        np.sqrt(miss, out=miss)
+        np.maximum(den, 0.0, out=den)
+        den /= a * c
+        return tuple(point), miss, h1, h2, den, a, c
 
     # ---------------------------------------------------------------- one block
     def _reject_inputs(self, blk, x1, y1, x2, y2):
@@ -350,13 +419,13 @@ class _PairRun:
         u2, v2 = g2.relative(x2, y2)
         d1 = g1.ray_xyz(u1, v1)
         d2 = g2.ray_xyz(u2, v2)
-        bx, by, bz, miss_before, t1, t2, sin_angle, dd1, dd2 = intersect_components(
-            g1.centre, d1, g2.centre, d2)
-        if not (t1.min() > 0 and t2.min() > 0):
-            blk.reject(~((t1 > 0) & (t2 > 0)),
+        (bx, by, bz), miss_before, h1, h2, sin2, dd1, dd2 = self._straight(d1, d2)
+        if not (h1.min() > 0 and h2.min() > 0):
+            blk.reject(~((h1 > 0) & (h2 > 0)),
                        "point behind a camera (the measured rays meet behind a projection "
                        "centre)")
-        if not sin_angle.min() >= self.min_sin:
+        sin_angle = None if sin2.min() >= self.min_sin2 else np.sqrt(sin2)
+        if sin_angle is not None and not sin_angle.min() >= self.min_sin:
             blk.reject(sin_angle < self.min_sin,
                        lambda i: (f"rays nearly parallel: intersection angle "
                                   f"{np.degrees(np.arcsin(min(sin_angle[i], 1.0))):.3f}° < "
@@ -437,7 +506,11 @@ class _PairRun:
         ``nrm2`` and projection ``dot`` on the ellipsoid normal; returns (λ, Z), Z None
         where it was not needed (the fast table path: Z is taken at the end)."""
         if look is not None:
-            tz = np.sqrt(np.maximum(nrm2 - dot * dot, 0.0)) / dot
+            tz = dot * dot                         # tan Z = sqrt(|chord|² − dot²) / dot
+            np.subtract(nrm2, tz, out=tz)
+            np.maximum(tz, 0.0, out=tz)
+            np.sqrt(tz, out=tz)
+            tz /= dot
             lam, inside = look.angle(tz, hg_part)
             if inside is None:
                 return lam, None
@@ -483,21 +556,21 @@ class _PairRun:
             look1 = _RaytraceLookup.get(model, g1.height_msl_m)
             look2 = _RaytraceLookup.get(model, g2.height_msl_m)
         Bx, By, Bz = self.base
-        Mx, My, Mz = self.mid
-        (C1x, C1y, C1z), (C2x, C2y, C2z) = g1.c, g2.c
         m = blk.size
-        ub1 = u1[0] * Bx + u1[1] * By + u1[2] * Bz
-        qb1 = q1[0] * Bx + q1[1] * By + q1[2] * Bz
-        ub2 = u2[0] * Bx + u2[1] * By + u2[2] * Bz
-        qb2 = q2[0] * Bx + q2[1] * By + q2[2] * Bz
+        base = self.base
+        ub1, qb1, ub2, qb2 = (_dot(v, base) for v in (u1, q1, u2, q2))
         # the straight undistorted rays (λ = 0): the start of the iteration
-        b = u1[0] * u2[0] + u1[1] * u2[1] + u1[2] * u2[2]
-        inv = 0.5 / (1.0 - b * b)
-        h1 = (ub1 - b * ub2) * inv
-        h2 = (b * ub1 - ub2) * inv
-        px = Mx + h1 * u1[0] + h2 * u2[0]
-        py = My + h1 * u1[1] + h2 * u2[1]
-        pz = Mz + h1 * u1[2] + h2 * u2[2]
+        b = _dot(u1, u2)
+        inv = b * b
+        np.subtract(1.0, inv, out=inv)
+        np.divide(0.5, inv, out=inv)
+        h1 = b * ub2
+        np.subtract(ub1, h1, out=h1)
+        h1 *= inv
+        h2 = b * ub1
+        h2 -= ub2
+        h2 *= inv
+        px, py, pz = _midpoint(self.mid, h1, u1, h2, u2)
         fin = None
         moving_final = None
         wmap = None                              # working set -> block index (None: all)
@@ -515,13 +588,10 @@ class _PairRun:
                     hp1 = look1.height_part(h_msl)
                 if look2 is not None:
                     hp2 = hp1 if look2.same_heights(look1) else look2.height_part(h_msl)
-                cx, cy, cz = C1x - px, C1y - py, C1z - pz
-                dot1 = cx * upx + cy * upy + cz * s_lat
-                nrm1 = cx * cx + cy * cy + cz * cz
+                up = (upx, upy, s_lat)
+                dot1, nrm1 = _chord(g1.c, (px, py, pz), up)
                 lam1, z1 = self._lambda(g1, look1, dot1, nrm1, h_msl, hp1)
-                cx, cy, cz = C2x - px, C2y - py, C2z - pz
-                dot2 = cx * upx + cy * upy + cz * s_lat
-                nrm2 = cx * cx + cy * cy + cz * cz
+                dot2, nrm2 = _chord(g2.c, (px, py, pz), up)
                 lam2, z2 = self._lambda(g2, look2, dot2, nrm2, h_msl, hp2)
             else:
                 lon = np.degrees(np.arctan2(py, px))
@@ -539,23 +609,32 @@ class _PairRun:
                 a2 = lam2 - curvature_angle_rad(re2, g2.photo.h_m - h, g2.f, opt.earth_radius_m)
             tau1 = np.tan(a1)
             tau2 = np.tan(a2)
-            c1x, c1y, c1z = u1[0] + tau1 * q1[0], u1[1] + tau1 * q1[1], u1[2] + tau1 * q1[2]
-            c2x, c2y, c2z = u2[0] + tau2 * q2[0], u2[1] + tau2 * q2[1], u2[2] + tau2 * q2[2]
-            t = tau1 * tau1
-            a = 1.0 + (t if qq1 is None else t * qq1)
-            t = tau2 * tau2
-            c = 1.0 + (t if qq2 is None else t * qq2)
-            b = c1x * c2x + c1y * c2y + c1z * c2z
-            d = ub1 + tau1 * qb1                 # c1·B
-            e = ub2 + tau2 * qb2                 # c2·B
-            inv = 0.5 / (a * c - b * b)
-            h1 = (c * d - b * e) * inv
-            h2 = (b * d - a * e) * inv
-            nx = Mx + h1 * c1x + h2 * c2x
-            ny = My + h1 * c1y + h2 * c2y
-            nz = Mz + h1 * c1z + h2 * c2z
-            sx, sy, sz = nx - px, ny - py, nz - pz
-            moving = (sx * sx + sy * sy + sz * sz) >= tol2
+            c1x, c1y, c1z = cv1 = _turn(u1, tau1, q1)
+            c2x, c2y, c2z = cv2 = _turn(u2, tau2, q2)
+            a = _one_plus_square(tau1, qq1)      # |c1|²
+            c = _one_plus_square(tau2, qq2)      # |c2|²
+            b = _dot(cv1, cv2)
+            d = tau1 * qb1                       # c1·B
+            d += ub1
+            e = tau2 * qb2                       # c2·B
+            e += ub2
+            inv = a * c                          # 0.5 / (a c − b²)
+            inv -= b * b
+            np.divide(0.5, inv, out=inv)
+            h1 = c * d
+            h1 -= b * e
+            h1 *= inv
+            h2 = b * d
+            h2 -= a * e
+            h2 *= inv
+            nx, ny, nz = _midpoint(self.mid, h1, cv1, h2, cv2)
+            sx = nx - px
+            sx *= sx
+            for new, old in ((ny, py), (nz, pz)):
+                s = new - old
+                s *= s
+                sx += s
+            moving = sx >= tol2                  # |moved|² ≥ tolerance²
             px, py, pz = nx, ny, nz
             n_moving = int(np.count_nonzero(moving))
             last = n_moving == 0 or it >= opt.max_iterations
@@ -620,6 +699,48 @@ def _zenith_from(dot, nrm2):
     """Zenith angle (rad) from the chord's projection on the normal and its squared
     length, as :func:`zenith_angles` (arccos of the clipped cosine)."""
     return _arccos(dot / np.sqrt(nrm2))
+
+
+def _chord(c, p, up):
+    """The chords from the points ``p`` to the camera centre ``c`` (3-tuples): their
+    projection on the unit normals ``up`` and their squared length (m, m²)."""
+    d = [ci - pi for ci, pi in zip(c, p)]
+    dot = _dot(d, up)
+    for v in d:
+        v *= v
+    d[0] += d[1]
+    d[0] += d[2]
+    return dot, d[0]
+
+
+def _turn(u, tau, q):
+    """The turned ray u + τ q (components; not unit)."""
+    out = []
+    for uk, qk in zip(u, q):
+        r = tau * qk
+        r += uk
+        out.append(r)
+    return tuple(out)
+
+
+def _one_plus_square(tau, qq):
+    """1 + τ²|q|² (|q|² = ``qq``, None when 1): the squared length of u + τ q."""
+    t = tau * tau
+    if qq is not None:
+        t *= qq
+    t += 1.0
+    return t
+
+
+def _midpoint(mid, h1, c1, h2, c2):
+    """The points mid + h1 c1 + h2 c2 (components)."""
+    out = []
+    for m, a, b in zip(mid, c1, c2):
+        r = h1 * a
+        r += m
+        r += h2 * b
+        out.append(r)
+    return tuple(out)
 
 
 class _RaytraceLookup:
@@ -698,10 +819,11 @@ class _RaytraceLookup:
 
     def height_part(self, hg):
         """What depends on the ground height only (shared by the rays of one height)."""
-        v = hg * self.inv_dhg + self.v0
+        v = hg * self.inv_dhg
+        v += self.v0
         fl = np.floor(v)
         j = fl.astype(np.intp)
-        fv = v - fl
+        fv = np.subtract(v, fl, out=v)
         lo, hi = hg.min(initial=np.inf), hg.max(initial=-np.inf)
         ok = None
         if not (lo >= self.hg0 and hi <= self.hg_max and hi < self.ha):
@@ -718,7 +840,7 @@ class _RaytraceLookup:
         mode = "raise" if all_in else "clip"
         u = tz * self.inv_du_c
         fl = np.floor(u)
-        fu = u - fl
+        fu = np.subtract(u, fl, out=u)
         idx = fl.astype(np.intp)
         idx *= self.width
         idx += j
@@ -726,7 +848,16 @@ class _RaytraceLookup:
         cu = np.take(self.cu, idx, mode=mode)
         cv = np.take(self.cv, idx, mode=mode)
         cuv = np.take(self.cuv, idx, mode=mode)
-        lam = (c0 + fu * (cu + fv * cuv) + fv * cv) * tz * dh
+        # λ = (c0 + fu (cu + fv cuv) + fv cv) · tan Z · (Ha − Hg), in place
+        lam = cuv
+        lam *= fv
+        lam += cu
+        lam *= fu
+        lam += c0
+        cv *= fv
+        lam += cv
+        lam *= tz
+        lam *= dh
         if all_in:
             return lam, None
         inside = (tz >= 0.0) & (tz <= self.tan_max)

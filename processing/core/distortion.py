@@ -460,7 +460,9 @@ class RadialTableDistortion(_Model):
             xd = np.asarray(xd_mm, dtype=float)
             yd = np.asarray(yd_mm, dtype=float)
             if xd.shape == yd.shape and xd.ndim:
-                rd = np.sqrt(xd * xd + yd * yd)    # (np.hypot is not vectorized)
+                rd = xd * xd                       # (np.hypot is not vectorized)
+                rd += yd * yd
+                np.sqrt(rd, out=rd)
                 if rd.min() > 0 and rd.max() < np.inf:       # (False with NaN)
                     with np.errstate(all="ignore"):
                         scale = self._scale_grid(rd)
@@ -511,7 +513,10 @@ class RadialTableDistortion(_Model):
         c = (rd * inv_cell).astype(np.intp)
         seg = np.take(first, c, mode="clip")
         seg += rd >= np.take(after, c, mode="clip")
-        return np.take(alpha, seg) + np.take(beta, seg) / rd
+        scale = np.take(beta, seg)
+        scale /= rd
+        scale += np.take(alpha, seg)              # α + β / r_d
+        return scale
 
     def _invert_r(self, rd):
         """Monotone table: r = r_i + (r_d − r_d,i)/(1 + slope_i) in the segment of the

@@ -162,15 +162,31 @@ def ellipsoid_up(x, y, z, sin_lat=None, cos_lat=None, steps=None, w=None):
     if w is None or sin_lat is None:
         p, s, c = _bowring_sc(x, y, z, sin_lat, cos_lat, steps)
     else:
-        p = np.sqrt(x * x + y * y)
-        k = 1.0 / w
-        sb = sin_lat * ((1.0 - WGS84_F) * k)
-        cb = cos_lat * k
-        num = z + (WGS84_EP2 * WGS84_B) * (sb * sb * sb)
-        den = p - (WGS84_E2 * WGS84_A) * (cb * cb * cb)
-        k = 1.0 / np.sqrt(num * num + den * den)
-        s = num * k
-        c = den * k
+        # the step of _bowring_sc written in place (the same rounding, fewer
+        # allocations: this runs on every iteration of correct_pair)
+        p = x * x
+        p += y * y
+        np.sqrt(p, out=p)
+        cb = 1.0 / w
+        sb = cb * (1.0 - WGS84_F)
+        sb *= sin_lat
+        cb *= cos_lat
+        num = sb * sb
+        num *= sb
+        num *= WGS84_EP2 * WGS84_B
+        num += z                          # z + e'² b sin³β
+        den = cb * cb
+        den *= cb
+        den *= WGS84_E2 * WGS84_A
+        np.subtract(p, den, out=den)      # p − e² a cos³β
+        k = num * num
+        k += den * den
+        np.sqrt(k, out=k)
+        np.divide(1.0, k, out=k)
+        s = num
+        s *= k
+        c = den
+        c *= k
         if steps is not None and steps > 1:
             p, s, c = _bowring_sc(x, y, z, s, c, steps - 1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -183,8 +199,13 @@ def ellipsoid_up(x, y, z, sin_lat=None, cos_lat=None, steps=None, w=None):
             k = c / np.where(on_axis, 1.0, p)
             up_x = np.where(on_axis, c, x * k)
             up_y = np.where(on_axis, 0.0, y * k)
-    w = np.sqrt(1.0 - WGS84_E2 * (s * s))
-    h = p * c + z * s - WGS84_A * w
+    w = s * s
+    w *= WGS84_E2
+    np.subtract(1.0, w, out=w)
+    np.sqrt(w, out=w)                     # sqrt(1 − e² sin²φ)
+    h = p * c
+    h += z * s
+    h -= WGS84_A * w
     return s, c, up_x, up_y, h, w
 
 

@@ -349,13 +349,7 @@ class _PairRun:
         e = _dot(d2, base)
         den = a * c
         den -= b * b
-        inv = np.divide(0.5, den)
-        h1 = c * d
-        h1 -= b * e
-        h1 *= inv
-        h2 = b * d
-        h2 -= a * e
-        h2 *= inv
+        h1, h2 = _half_parameters(a, b, c, d, e, np.divide(0.5, den))
         point, q = [], []
         for m, bk, x1, x2 in zip(mid, base, d1, d2):
             p1 = h1 * x1
@@ -621,12 +615,7 @@ class _PairRun:
             inv = a * c                          # 0.5 / (a c − b²)
             inv -= b * b
             np.divide(0.5, inv, out=inv)
-            h1 = c * d
-            h1 -= b * e
-            h1 *= inv
-            h2 = b * d
-            h2 -= a * e
-            h2 *= inv
+            h1, h2 = _half_parameters(a, b, c, d, e, inv)
             nx, ny, nz = _midpoint(self.mid, h1, cv1, h2, cv2)
             sx = nx - px
             sx *= sx
@@ -686,6 +675,20 @@ class _PairRun:
             blk.reject(~((fin["h1"] > 0) & (fin["h2"] > 0)),
                        "corrected rays meet behind a projection centre")
         return fin["ax"], fin["ay"], fin["az"], out
+
+
+def _half_parameters(a, b, c, d, e, inv):
+    """Half the ray parameters of the least-squares intersection of C1 + t1 d1 and
+    C2 + t2 d2 (method.md §4), from a = d1·d1, b = d1·d2, c = d2·d2, d = d1·B,
+    e = d2·B (B = C2 − C1) and inv = 0.5 / (a c − b²): h1 = t1/2, h2 = t2/2, so that
+    the midpoint of the common perpendicular is C1 + B/2 + h1 d1 + h2 d2."""
+    h1 = c * d
+    h1 -= b * e
+    h1 *= inv
+    h2 = b * d
+    h2 -= a * e
+    h2 *= inv
+    return h1, h2
 
 
 def _arccos(c):

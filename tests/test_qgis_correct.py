@@ -314,3 +314,30 @@ def test_cancelled_run_leaves_no_output(qgis_app, tmp_path, sim, monkeypatch):
     assert not (tmp_path / "out.gpkg").exists()
     assert not (tmp_path / "err.gpkg").exists()
     assert not (tmp_path / "r.html").exists()
+
+
+def test_qgis_process_gpkg_without_crs_stops(qgis_app, tmp_path, sim, qgis_process):
+    # GeoPackage writes "no CRS" as its placeholder srs_id 0, which QGIS reads as a
+    # valid "Undefined geographic SRS": it must still be refused
+    from osgeo import ogr
+
+    src = ogr.Open(make_layer(sim, tmp_path / "in.gpkg"))
+    layer = src.GetLayer(0)
+    ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp_path / "nocrs.gpkg"))
+    out = ds.CreateLayer("nocrs", None, ogr.wkbPoint25D)
+    defn = layer.GetLayerDefn()
+    for i in range(defn.GetFieldCount()):
+        out.CreateField(defn.GetFieldDefn(i))
+    for f in layer:
+        g = ogr.Feature(out.GetLayerDefn())
+        g.SetFrom(f)
+        out.CreateFeature(g)
+    ds = src = None
+    cams = write_cameras(sim, tmp_path / "cams.json")
+    proc = qgis_process("run", "stereorefraction:correctpoints", "--",
+                        f"INPUT={tmp_path / 'nocrs.gpkg'}", f"CAMERAS={cams}", "X1_FIELD=x1",
+                        "Y1_FIELD=y1", "X2_FIELD=x2", "Y2_FIELD=y2",
+                        f"OUTPUT={tmp_path / 'o.gpkg'}")
+    assert proc.returncode != 0
+    assert "INPUT: the layer has no CRS" in proc.stdout + proc.stderr
+    assert not (tmp_path / "o.gpkg").exists()

@@ -166,7 +166,9 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
         if source is None:
             raise QgsProcessingException(self.invalidSourceError(parameters, self.INPUT))
         crs = source.sourceCrs()
-        if not crs.isValid():
+        # GeoPackage stores "no CRS" as the placeholders srs_id 0 / -1 ("Undefined
+        # geographic SRS", "Undefined Cartesian SRS"), which QGIS reads as valid CRSs
+        if not crs.isValid() or crs.description().lower().startswith("undefined"):
             raise QgsProcessingException("INPUT: the layer has no CRS; set one (Layer "
                                          "Properties > Source) before correcting")
         path = self.parameterAsFile(parameters, self.CAMERAS, context)

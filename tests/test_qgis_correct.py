@@ -67,7 +67,7 @@ def make_layer(sim, path, crs="EPSG:4326", with_image=True, with_z=True, extra=N
     layer.dataProvider().addFeatures(feats)
     opts = QgsVectorFileWriter.SaveVectorOptions()
     opts.driverName = "GPKG"
-    err = QgsVectorFileWriter.writeAsVectorFormatV2(
+    err = QgsVectorFileWriter.writeAsVectorFormatV3(
         layer, str(path), QgsProject.instance().transformContext(), opts)
     assert err[0] == QgsVectorFileWriter.NoError, err
     return str(path)

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import geodesy
+from .refraction import TanZLookup
 from .curvature import curvature_angle_rad
 from .genov import components, genov_corrections
 from .intersection import intersect_rays
@@ -547,8 +548,8 @@ class _PairRun:
         geocentric = opt.zenith == "geocentric"
         look1 = look2 = None
         if geocentric:
-            look1 = _RaytraceLookup.get(model, g1.height_msl_m)
-            look2 = _RaytraceLookup.get(model, g2.height_msl_m)
+            look1 = TanZLookup.get(model, g1.height_msl_m)
+            look2 = TanZLookup.get(model, g2.height_msl_m)
         Bx, By, Bz = self.base
         m = blk.size
         base = self.base
@@ -744,144 +745,6 @@ def _midpoint(mid, h1, c1, h2, c2):
         r += h2 * b
         out.append(r)
     return tuple(out)
-
-
-class _RaytraceLookup:
-    """The raytrace model's table of one camera height, looked up by tan Z.
-
-    ``RayTraceModel.angle`` takes Z and spends most of its time on per-call
-    conversions (broadcasting the camera height, rounding it, tan Z, clipping); in the
-    iteration tan Z comes without trigonometry from the chord, and the bilinear
-    interpolation here uses per-cell coefficients of the same table
-    (``RayTraceTable.k`` on its regular grid of tan Z and Hg; one more row and column
-    of cells carry the edge cells' linear extrapolation, so no index is clipped), so
-    λ is the same number to rounding.  Points outside the table (Z > 85°, Hg outside
-    its range, not below the camera) are flagged for the model itself.  Every
-    instance checks itself against ``model.angle`` on sample points when it is built
-    and is not used (None) when they disagree or the model is not the raytrace table
-    model.
-    """
-    _cache = {}
-
-    @classmethod
-    def get(cls, model, camera_height_m):
-        from . import refraction
-        if not isinstance(model, refraction.RayTraceModel):
-            return None
-        key = (id(model), float(camera_height_m))
-        hit = cls._cache.get(key)
-        if hit is not None and hit[0] is model:
-            return hit[1]
-        try:
-            look = cls(model, float(camera_height_m))
-            if not look._agrees(model):
-                look = None
-        except Exception:                                   # noqa: BLE001 - fall back
-            look = None
-        if len(cls._cache) > 64:
-            cls._cache.clear()
-        cls._cache[key] = (model, look)
-        return look
-
-    def __init__(self, model, camera_height_m):
-        tab = model.table(camera_height_m)
-        k = np.asarray(tab.k, float)
-        nz, nh = int(tab.nz), int(tab.nh)
-        if nh < 1 or nz < 1 or k.shape != (nz + 1, nh + 1):
-            raise ValueError("table layout")
-        self.ha = camera_height_m
-        self.inv_du = 1.0 / float(tab.du)
-        self.inv_dhg = _const(1.0 / float(tab.dhg))
-        self.hg0 = float(tab.hg0)
-        self.v0 = _const(-self.hg0 / float(tab.dhg))
-        self.hg_max = float(tab.hg_max)
-        self.tan_max = float(np.tan(tab.z_max))
-        self.ha_c = _const(camera_height_m)
-        self.inv_du_c = _const(self.inv_du)
-        self.nz, self.nh = nz, nh
-        self.width = _const_int(nh + 1)
-        k00, k01, k10, k11 = k[:-1, :-1], k[:-1, 1:], k[1:, :-1], k[1:, 1:]
-        c0, cu, cv, cuv = k00, k10 - k00, k01 - k00, k11 - k10 - k01 + k00
-        # extra row i = nz: the cell below continued (fu = 1 + fu')
-        c0 = np.vstack([c0, c0[-1:] + cu[-1:]])
-        cv = np.vstack([cv, cv[-1:] + cuv[-1:]])
-        cu = np.vstack([cu, cu[-1:]])
-        cuv = np.vstack([cuv, cuv[-1:]])
-        # extra column j = nh: the cell to the left continued (fv = 1 + fv')
-        c0 = np.hstack([c0, c0[:, -1:] + cv[:, -1:]])
-        cu = np.hstack([cu, cu[:, -1:] + cuv[:, -1:]])
-        cv = np.hstack([cv, cv[:, -1:]])
-        cuv = np.hstack([cuv, cuv[:, -1:]])
-        self.c0, self.cu, self.cv, self.cuv = (np.ascontiguousarray(a).ravel()
-                                               for a in (c0, cu, cv, cuv))
-
-    def same_heights(self, other):
-        return (other is not None and other.ha == self.ha and other.hg0 == self.hg0
-                and float(other.inv_dhg) == float(self.inv_dhg) and other.nh == self.nh
-                and other.hg_max == self.hg_max)
-
-    def height_part(self, hg):
-        """What depends on the ground height only (shared by the rays of one height)."""
-        v = hg * self.inv_dhg
-        v += self.v0
-        fl = np.floor(v)
-        j = fl.astype(np.intp)
-        fv = np.subtract(v, fl, out=v)
-        lo, hi = hg.min(initial=np.inf), hg.max(initial=-np.inf)
-        ok = None
-        if not (lo >= self.hg0 and hi <= self.hg_max and hi < self.ha):
-            ok = (hg >= self.hg0) & (hg <= self.hg_max) & (hg < self.ha)
-        return j, fv, self.ha_c - hg, ok
-
-    def angle(self, tz, hg_part):
-        """λ (rad) at tan Z ``tz`` (NaN or negative: outside) and the heights of
-        ``hg_part``; returns (λ, inside) with inside None when all points are."""
-        j, fv, dh, ok = hg_part
-        # every index is in range when all points are inside (the padding row and
-        # column take tan Z = tan 85° and Hg = its maximum exactly)
-        all_in = ok is None and tz.min(initial=0.0) >= 0.0 and tz.max(initial=0.0) <= self.tan_max
-        mode = "raise" if all_in else "clip"
-        u = tz * self.inv_du_c
-        fl = np.floor(u)
-        fu = np.subtract(u, fl, out=u)
-        idx = fl.astype(np.intp)
-        idx *= self.width
-        idx += j
-        c0 = np.take(self.c0, idx, mode=mode)
-        cu = np.take(self.cu, idx, mode=mode)
-        cv = np.take(self.cv, idx, mode=mode)
-        cuv = np.take(self.cuv, idx, mode=mode)
-        # λ = (c0 + fu (cu + fv cuv) + fv cv) · tan Z · (Ha − Hg), in place
-        lam = cuv
-        lam *= fv
-        lam += cu
-        lam *= fu
-        lam += c0
-        cv *= fv
-        lam += cv
-        lam *= tz
-        lam *= dh
-        if all_in:
-            return lam, None
-        inside = (tz >= 0.0) & (tz <= self.tan_max)
-        return lam, inside if ok is None else inside & ok
-
-    def _agrees(self, model):
-        z = np.radians(np.array([0.0, 0.01, 1.0, 5.0, 17.3, 33.3, 51.0, 70.0, 84.9, 85.0]))
-        top = self.hg_max if self.hg_max < self.ha else min(self.hg_max, self.ha) - 1.0
-        hg = np.concatenate([np.linspace(self.hg0, top, 7), [self.hg0 + 0.37 * (top - self.hg0)]])
-        zz, hh = (a.ravel() for a in np.meshgrid(z, hg))
-        ref = np.asarray(model.angle(zz, self.ha, hh), float)
-        tz = np.tan(zz)
-        tz[zz == zz.max()] = self.tan_max
-        lam, inside = self.angle(tz, self.height_part(hh))
-        if inside is not None and not inside.all():
-            return False
-        return bool(np.all(np.abs(lam - ref) <= 1e-12 * np.abs(ref) + 1e-20))
-
-
-def _const_int(v):
-    return np.array(int(v), dtype=np.intp)
 
 
 def _angles(point, g1, g2, options):

@@ -1,7 +1,9 @@
 """Shared plumbing of the provider's algorithms (not an algorithm itself)."""
 import os
 
-from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
+from qgis.core import (QgsFeature, QgsFeatureSink, QgsField, QgsFields,
+                       QgsProcessingAlgorithm, QgsProcessingException, QgsWkbTypes)
+from qgis.PyQt.QtCore import QVariant
 from qgis.PyQt.QtCore import QCoreApplication
 from qgis.PyQt.QtGui import QIcon
 
@@ -45,6 +47,26 @@ class StereoAlgorithm(QgsProcessingAlgorithm):
         """Read and validate the parameters (subclasses); raise QgsProcessingException
         naming the parameter when one is wrong."""
         return {}
+
+    def write_table(self, parameters, name, context, columns, rows, int_columns=()):
+        """Write ``rows`` (dicts keyed by ``columns``) to the table sink ``name`` (no
+        geometry; double columns, ``int_columns`` integer; None is NULL).  Returns
+        the destination id."""
+        fields = QgsFields()
+        for col in columns:
+            fields.append(QgsField(col, QVariant.Int if col in int_columns else QVariant.Double))
+        sink, dest_id = self.parameterAsSink(parameters, name, context, fields,
+                                             QgsWkbTypes.NoGeometry)
+        if sink is None:
+            raise QgsProcessingException(self.invalidSinkError(parameters, name))
+        features = []
+        for row in rows:
+            feature = QgsFeature(fields)
+            feature.setAttributes([row[c] for c in columns])
+            features.append(feature)
+        if not sink.addFeatures(features, QgsFeatureSink.FastInsert):
+            raise QgsProcessingException(f"{name}: writing failed: {sink.lastError()}")
+        return dest_id
 
     def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS API)
         """Reject bad values before the run, with the message of ``_read``."""

@@ -2,13 +2,10 @@
 import json
 import math
 
-from qgis.core import (QgsFeature, QgsFeatureSink, QgsField, QgsFields, QgsProcessing,
-                       QgsProcessingException, QgsProcessingOutputString,
+from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutputString,
                        QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
                        QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
-                       QgsProcessingParameterNumber, QgsProcessingParameterString,
-                       QgsWkbTypes)
-from qgis.PyQt.QtCore import QVariant
+                       QgsProcessingParameterNumber, QgsProcessingParameterString)
 
 from ..core import cameras, profile
 from .base import StereoAlgorithm, require_non_negative, require_positive
@@ -211,27 +208,14 @@ class RefractionProfileAlgorithm(StereoAlgorithm):
                           f"{prof['radius_mm'].size} radii.")
 
         cols = profile.columns()
-        fields = QgsFields()
-        for name in cols:
-            fields.append(QgsField(name, QVariant.Double))
-        sink, dest_id = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
-                                             QgsWkbTypes.NoGeometry)
-        if sink is None:
-            raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
         rows = []
-        n = prof["radius_mm"].size
-        for i in range(n):
-            if feedback.isCanceled():
-                break
+        for i in range(prof["radius_mm"].size):
             row = {}
             for name in cols:
                 v = float(prof[name][i])
                 row[name] = v + 0.0 if math.isfinite(v) else None
-            feature = QgsFeature(fields)
-            feature.setAttributes([row[k] for k in cols])
-            sink.addFeature(feature, QgsFeatureSink.FastInsert)
             rows.append(row)
-            feedback.setProgress(100.0 * (i + 1) / n)
+        dest_id = self.write_table(parameters, self.OUTPUT, context, cols, rows)
         results = {self.OUTPUT: dest_id, self.TABLE: json.dumps(rows),
                    self.WARNINGS: json.dumps(warnings)}
         report = self.parameterAsFileOutput(parameters, self.REPORT, context)

@@ -1,12 +1,9 @@
 """stereorefraction:standardpoints — Genov's standard points error budget."""
 import json
 
-from qgis.core import (QgsFeature, QgsFeatureSink, QgsField, QgsFields, QgsProcessing,
-                       QgsProcessingException, QgsProcessingOutputString,
+from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutputString,
                        QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
-                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
-                       QgsWkbTypes)
-from qgis.PyQt.QtCore import QVariant
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber)
 
 from ..core import genov, refraction
 from ..core.constants import RHO_ARCSEC
@@ -129,14 +126,6 @@ class StandardPointsAlgorithm(StereoAlgorithm):
             feedback.pushInfo(f"Camera height {table['camera_height_m'] / 1000:.3f} km; "
                               f"angles from the {p['model']} model ({p['zenith']} zenith).")
 
-        fields = QgsFields()
-        fields.append(QgsField("point", QVariant.Int))
-        for name in FIELDS[1:]:
-            fields.append(QgsField(name, QVariant.Double))
-        sink, dest_id = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
-                                             QgsWkbTypes.NoGeometry)
-        if sink is None:
-            raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
         rows = []
         for i in range(6):
             row = {"point": int(table["point"][i])}
@@ -146,14 +135,13 @@ class StandardPointsAlgorithm(StereoAlgorithm):
                 row[key] = float(table[key][i] * RHO_ARCSEC) + 0.0
             for key in FIELDS[9:]:
                 row[key] = float(table[key][i]) + 0.0
-            feature = QgsFeature(fields)
-            feature.setAttributes([row[k] for k in FIELDS])
-            sink.addFeature(feature, QgsFeatureSink.FastInsert)
             rows.append(row)
             feedback.pushInfo(
                 "point {point}: genov ({genov_dx:.2f}, {genov_dy:.2f}, {genov_dz:.2f}) m, "
                 "rigorous ({rigorous_dx:.2f}, {rigorous_dy:.2f}, {rigorous_dz:.2f}) m, "
                 "miss {rigorous_miss:.3f} m".format(**row))
+        dest_id = self.write_table(parameters, self.OUTPUT, context, FIELDS, rows,
+                                   int_columns=("point",))
         results = {self.OUTPUT: dest_id, self.TABLE: json.dumps(rows)}
         report = self.parameterAsFileOutput(parameters, self.REPORT, context)
         if report:

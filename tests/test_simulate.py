@@ -274,7 +274,11 @@ def test_noise_has_the_requested_sigma():
     assert np.std(d) == pytest.approx(3.0, rel=0.04)
     assert abs(np.mean(d)) < 0.15
     c = sim("genov", grid=61, noise_um=3.0, seed=7)
-    np.testing.assert_array_equal(a["x1"], c["x1"])
+    # the same seed gives the same noise: the same numbers to 1e-9 mm.  Not bit for
+    # bit: numpy's SIMD kernels (SVML trig, vectorized loops) may round the last bit
+    # differently depending on the arrays' memory alignment, which varies with the
+    # process's history
+    np.testing.assert_allclose(a["x1"], c["x1"], rtol=0, atol=1e-9)
     e = sim("genov", grid=61, noise_um=3.0, seed=8)
     assert not np.array_equal(a["x1"], e["x1"])
 
@@ -382,17 +386,22 @@ def test_dem_sampler_geographic_bilinear_nodata_outside(tmp_path):
     assert d.sample(np.full((2, 3), 13.5), np.full((2, 3), 52.6)).shape == (2, 3)
 
 
-def test_dem_sampler_utm(tmp_path):
+def _wgs84_to_utm33():
+    """osr transformation EPSG:4326 → EPSG:32633, both in lon/lat (x/y) order."""
     from osgeo import osr
 
-    # UTM 33N, 100 m pixels around (13.4, 52.5); heights linear in easting, northing
     geo = osr.SpatialReference()
     geo.ImportFromEPSG(4326)
     geo.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
     utm = osr.SpatialReference()
     utm.ImportFromEPSG(32633)
     utm.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    ct = osr.CoordinateTransformation(geo, utm)
+    return osr.CoordinateTransformation(geo, utm)
+
+
+def test_dem_sampler_utm(tmp_path):
+    # UTM 33N, 100 m pixels around (13.4, 52.5); heights linear in easting, northing
+    ct = _wgs84_to_utm33()
     e0, n0, _ = ct.TransformPoint(13.4, 52.5)
     x0, y0 = e0 - 20000.0, n0 + 20000.0
     e_c = x0 + 100.0 * (np.arange(400) + 0.5)
@@ -423,15 +432,7 @@ def test_dem_sampler_bad_file_names_it(tmp_path):
 
 def test_simulation_on_dem_terrain(tmp_path):
     # a hill in UTM 33N under the aerial preset (3 km): heights 200..700 m
-    from osgeo import osr
-
-    geo = osr.SpatialReference()
-    geo.ImportFromEPSG(4326)
-    geo.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    utm = osr.SpatialReference()
-    utm.ImportFromEPSG(32633)
-    utm.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    e0, n0, _ = osr.CoordinateTransformation(geo, utm).TransformPoint(LON0, LAT0)
+    e0, n0, _ = _wgs84_to_utm33().TransformPoint(LON0, LAT0)
     e = e0 - 3000.0 + 20.0 * (np.arange(300) + 0.5)
     n = n0 + 3000.0 - 20.0 * (np.arange(300) + 0.5)
     hill = 200.0 + 500.0 * np.exp(-((e[None, :] - e0) ** 2 + (n[:, None] - n0) ** 2) / 1000.0 ** 2)

@@ -418,18 +418,23 @@ class KustinModel(RefractionModel):
                                    "tan Z law, Earth curvature ignored")
 
 
+def _k_tan_z(k_urad, zenith_rad, camera_height_m, ground_height_m):
+    """λ = K·tan Z (rad) of the closed forms with K(H, h) in µrad (H, h in km); a
+    negative K is clamped to 0, and λ is 0 where the camera is not above the ground."""
+    ha = np.asarray(camera_height_m, float)
+    hg = np.asarray(ground_height_m, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = k_urad(ha / 1000.0, hg / 1000.0) * 1e-6
+    return np.where(ha > hg, np.maximum(k, 0.0) * np.tan(zenith_rad), 0.0)
+
+
 class SaastamoinenModel(RefractionModel):
     name = "saastamoinen"
     valid_range = ("camera height H > 11 km (high-altitude form), ground height h < 11 km, "
                    "Z <= 45 deg")
 
     def angle(self, zenith_rad, camera_height_m, ground_height_m):
-        ha = np.asarray(camera_height_m, float)
-        hg = np.asarray(ground_height_m, float)
-        ok = ha > hg
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k = saastamoinen_k_urad(ha / 1000.0, hg / 1000.0) * 1e-6
-        return np.where(ok, np.maximum(k, 0.0) * np.tan(zenith_rad), 0.0)
+        return _k_tan_z(saastamoinen_k_urad, zenith_rad, camera_height_m, ground_height_m)
 
     def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
         w = _common_warnings(self.name, camera_height_m, ground_height_m)
@@ -469,12 +474,7 @@ class ArdcModel(RefractionModel):
                    "13 % low at 3 km, ground term 7-8 % per 500 m too high)")
 
     def angle(self, zenith_rad, camera_height_m, ground_height_m):
-        ha = np.asarray(camera_height_m, float)
-        hg = np.asarray(ground_height_m, float)
-        ok = ha > hg
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k = ardc_k_urad(ha / 1000.0, hg / 1000.0) * 1e-6
-        return np.where(ok, np.maximum(k, 0.0) * np.tan(zenith_rad), 0.0)
+        return _k_tan_z(ardc_k_urad, zenith_rad, camera_height_m, ground_height_m)
 
     def validity_warnings(self, camera_height_m, ground_height_m, zenith_rad=None):
         w = _common_warnings(self.name, camera_height_m, ground_height_m)

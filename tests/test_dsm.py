@@ -192,14 +192,43 @@ def test_without_the_resampling_the_slope_shows(tmp_path, pair, oracle):
     assert np.allclose(err, slope_dot_shift, rtol=0.1, atol=5e-3)
 
 
+def test_statistics_in_enu_agree_with_the_bands(tmp_path, pair):
+    """The statistics and the report's maps take d_east, d_north, d_up from the
+    resampled shift (di, dj) and dh through the grid's ENU metres per cell
+    (blocks._enu_of_shift); the CORRECTIONS bands interpolate the corrector's own ENU
+    values: they agree to the lattice's bound, in UTM (1.3° of meridian convergence)
+    and in a geographic grid."""
+    for crs_name in ("utm", "geographic"):
+        src, _ = _synthetic(tmp_path, pair, w=120, h=90, cell=1000.0,
+                            name=f"s_{crs_name}.tif", geographic=crs_name == "geographic")
+        corr = tmp_path / f"c_{crs_name}.tif"
+        res = run.correct_dsm(src, tmp_path / f"o_{crs_name}.tif", _spec(pair),
+                              corrections_path=corr, mode="serial")
+        gr, gc = res["overview"][0].astype(int), res["overview"][1].astype(int)
+        assert gr.size > 1000
+        for band, row in ((1, 2), (2, 3), (3, 4)):
+            ref = _read(corr, band)[gr, gc]
+            assert np.nanmax(np.abs(res["overview"][row] - ref)) < 1e-4
+        d_up = _read(corr, 3)
+        assert res["RMS_D_UP"] == pytest.approx(np.sqrt(np.nanmean(d_up ** 2)), abs=1e-5)
+        horizontal = np.hypot(_read(corr, 1), _read(corr, 2))
+        assert res["MAX_D_HORIZONTAL"] == pytest.approx(np.nanmax(horizontal), abs=1e-4)
+
+
 def _synthetic(tmp_path, pair, w=160, h=120, cell=1000.0, name="wide.tif", dtype=gdal.GDT_Float32,
-               nodata=NODATA):
+               nodata=NODATA, geographic=False):
     """A DSM (any surface will do: no truth needed) over the whole stereo model and
-    beyond it, in UTM."""
-    crs = "EPSG:32633"
-    tr = geodesy.CrsTransform(crs)
-    x0, y0, _ = tr.from_geodetic(LON0, LAT0, 0.0)
-    gt = (float(x0) - w / 2 * cell, cell, 0.0, float(y0) + h / 2 * cell, 0.0, -cell)
+    beyond it, in UTM (``geographic``: in EPSG:4326, cells of about ``cell`` m)."""
+    if geographic:
+        crs = "EPSG:4326"
+        dlat = cell / 111000.0
+        dlon = dlat / np.cos(np.radians(LAT0))
+        gt = (LON0 - w / 2 * dlon, dlon, 0.0, LAT0 + h / 2 * dlat, 0.0, -dlat)
+    else:
+        crs = "EPSG:32633"
+        tr = geodesy.CrsTransform(crs)
+        x0, y0, _ = tr.from_geodetic(LON0, LAT0, 0.0)
+        gt = (float(x0) - w / 2 * cell, cell, 0.0, float(y0) + h / 2 * cell, 0.0, -cell)
     jj, ii = np.mgrid[0:h, 0:w]
     a = 1200.0 + 800.0 * np.sin(ii / 17.0) * np.cos(jj / 23.0) + 3.0 * ii
     a[50:55, 60:70] = np.nan

@@ -30,6 +30,10 @@ BLOCK = 256
 CHECK_CELLS = 16
 NOT_SEEN = cells.NOT_SEEN
 NO_RESAMPLING = "resampling: no valid cell around the corrected position"
+#: the rows of cells.FIELDS the output DSM needs (di, dj, dh)
+DSM_ROWS = tuple(cells.FIELDS.index(f) for f in cells.DSM_FIELDS)
+#: the rows of the CORRECTIONS bands (d_east, d_north, d_up, miss_after)
+BAND_ROWS = tuple(cells.FIELDS.index(f) for f in ("d_east", "d_north", "d_up", "miss_after"))
 
 _local = threading.local()
 
@@ -189,16 +193,18 @@ def _correct_cells(job, gi, gj, h, rng, inner):
             use[near[test == 0]] = False
             use[near[test < 0]] = False
             interp = np.flatnonzero(use)
-        # (miss_after, the last field, only serves the CORRECTIONS bands)
-        fill = nf if job.bands else nf - 1
-        values[:fill, interp] = plan.interpolate(interp, range(fill))
+        # the output DSM needs di, dj, dh; the others serve the CORRECTIONS bands
+        fill = list(range(nf)) if job.bands else list(DSM_ROWS)
+        values[np.ix_(fill, interp)] = plan.interpolate(interp, fill)
         # the bound on real cells: a sample of the block's interpolated cells
         pool = interp[inner[interp]]
         if pool.size:
             pick = rng.choice(pool, min(CHECK_CELLS, pool.size), replace=False)
             okc, _, ex = cells.exact_corrections(job.spec, job.grid, gi[pick], gj[pick],
                                                  h[pick])
-            diff = difference_m(values[:, pick], ex, job.grid.metres_per_cell())
+            mine = values[:, pick].copy()
+            mine[:nf - 1] = plan.interpolate(pick, range(nf - 1))
+            diff = difference_m(mine, ex, job.grid.metres_per_cell())
             checked = float(diff[okc].max()) if np.any(okc) else 0.0
             if checked > job.accuracy_m or not okc.all():
                 use[:] = False                     # the block is corrected exactly
@@ -220,6 +226,41 @@ def _correct_cells(job, gi, gj, h, rng, inner):
     if n_unseen:
         reasons[NOT_SEEN.split(" (")[0]] += n_unseen
     return values, ok, reasons, (n_exact, int(interp.size), checked)
+
+
+def _spread(v, good, sel):
+    """``v`` (one value per ``good`` cell) at the cells ``sel`` (a subset of good)."""
+    full = np.full(good.size, np.nan)
+    full[good] = v
+    return full[sel]
+
+
+def _enu_of_shift(grid, window, gi, gj, h, di, dj, dh):
+    """d_east, d_north, d_up (m, ENU at the uncorrected point) of corrections given as
+    the shift (di, dj) (cells) and dh (m) at cells (gi, gj) of ``window`` at raster
+    heights h: the grid's ENU metres per cell (RasterGrid.enu_per_cell) at the
+    window's corners, bilinear across it (the meridian convergence and the scale
+    factor change by ~1e-6 over a block), scaled to the cell's height; d_up = dh
+    less the drop of the ellipsoid under the horizontal shift, |d|²/2R (µm)."""
+    c0, r0, nc, nr = window
+    ci = np.array([c0, c0 + nc - 1, c0, c0 + nc - 1], float)
+    cj = np.array([r0, r0, r0 + nr - 1, r0 + nr - 1], float)
+    m, (r_east, r_north) = grid.enu_per_cell(ci, cj)
+    u = (gi - c0) * (1.0 / max(nc - 1, 1))
+    v = (gj - r0) * (1.0 / max(nr - 1, 1))
+    uv = u * v
+    # bilinear: m0 + (m1 − m0) u + (m2 − m0) v + (m3 − m2 − m1 + m0) uv, per entry
+    c = (m[0], m[1] - m[0], m[2] - m[0], m[3] - m[2] - m[1] + m[0])
+    he = h + grid.geoid_undulation_m
+    re_, rn_ = float(r_east.mean()), float(r_north.mean())
+
+    def entry(a, b):
+        return c[0][a, b] + c[1][a, b] * u + c[2][a, b] * v + c[3][a, b] * uv
+
+    de = (entry(0, 0) * di + entry(0, 1) * dj) * (1.0 + he / re_)
+    dn = (entry(1, 0) * di + entry(1, 1) * dj) * (1.0 + he / rn_)
+    du = dh - 0.5 * (de * de / (re_ + he) + dn * dn / (rn_ + he))
+    return de, dn, du
 
 
 def compute_block(job, window, index=0):
@@ -246,10 +287,12 @@ def compute_block(job, window, index=0):
         shape = data.shape
         corrected = np.zeros(shape, bool)
         corrected[jj[ok], ii[ok]] = True
-        fields = np.full((len(cells.FIELDS) + 1,) + shape, np.nan)
+        # the window's planes: the height, di, dj, dh, and the bands' rows when written
+        rows = list(DSM_ROWS) + (list(BAND_ROWS) if job.bands else [])
+        fields = np.full((1 + len(rows),) + shape, np.nan)
         fields[0] = np.where(corrected, data, np.nan)
         flat_ok = (jj * shape[1] + ii)[ok]
-        fields[1:].reshape(len(cells.FIELDS), -1)[:, flat_ok] = values[:, ok]
+        fields[1:].reshape(len(rows), -1)[:, flat_ok] = values[np.ix_(rows, np.flatnonzero(ok))]
         # output cells: the window's cells that were corrected
         win = corrected[r0 - er0:r0 - er0 + nr, c0 - ec0:c0 - ec0 + nc]
         oj, oi = np.nonzero(win)
@@ -264,21 +307,25 @@ def compute_block(job, window, index=0):
                             or pj[okm].max() > shape[0] - 2.0 and er1 < grid.height):
             raise RuntimeError(f"block {window}: the horizontal correction exceeds the halo "
                                f"of {h} cells")
-        # (miss_after, the last field, only for the CORRECTIONS bands)
-        used = fields if job.bands else fields[:-1]
-        vals, oks = resample.sample(used, corrected, pi, pj, job.resampling, quad)
-        good = okm & oks & np.all(np.isfinite(vals[[0, 3]]), axis=0)
+        # the height and dh at the uncorrected positions p (and the bands' fields)
+        vals, oks = resample.sample(fields[[0, 3] + list(range(4, fields.shape[0]))],
+                                    corrected, pi, pj, job.resampling, quad)
+        good = okm & oks & np.all(np.isfinite(vals[:2]), axis=0)
+        # the correction at p in ENU (m) for the statistics and the report's maps,
+        # from the fixed point's shift q − p and dh (so the same with or without bands)
+        de, dn, du = _enu_of_shift(grid, window, oi[good] + c0, oj[good] + r0,
+                                   vals[0, good], (qi - pi)[good], (qj - pj)[good],
+                                   vals[1, good])
     if not good.all():
         reasons[NO_RESAMPLING] += int(np.count_nonzero(~good))
     dsm = np.full((nr, nc), np.nan)
     out_flat = (oj * nc + oi)[good]
-    dsm.reshape(-1)[out_flat] = vals[0, good] + vals[3, good]
+    dsm.reshape(-1)[out_flat] = vals[0, good] + vals[1, good]
     bands = None
     if job.bands:                                   # d_east, d_north, d_up, miss_after
         bands = np.full((4, nr, nc), np.nan, dtype=np.float32)
-        bands.reshape(4, -1)[:, out_flat] = vals[4:8, good]
+        bands.reshape(4, -1)[:, out_flat] = vals[2:6, good]
     n_valid = int(np.count_nonzero(valid[r0 - er0:r0 - er0 + nr, c0 - ec0:c0 - ec0 + nc]))
-    de, dn, du = vals[4, good], vals[5, good], vals[6, good]
     horiz = np.sqrt(de * de + dn * dn)
     step = job.overview_step
     og, gr, gc = good, oj + r0, oi + c0
@@ -294,7 +341,7 @@ def compute_block(job, window, index=0):
         "sum_d_up2": math.fsum((du * du).tolist()),
         "max_d_up": float(np.abs(du).max()) if du.size else 0.0,
         "max_d_h": float(horiz.max()) if horiz.size else 0.0,
-        "overview": np.stack([gr[sel], gc[sel], vals[4, sel], vals[5, sel], vals[6, sel]]),
+        "overview": np.stack([gr[sel], gc[sel]] + [_spread(v, good, sel) for v in (de, dn, du)]),
     }
 
 
@@ -330,7 +377,7 @@ class BlockTotals:
         return total
 
 
-def _local_workers():
+def local_workers():
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else (os.cpu_count() or 1))
 
@@ -350,7 +397,7 @@ def run_blocks(job, blocks, on_result, mode="threads", workers=None, scheduler=N
             on_result(compute_block(job, w, k))
         return True
     if mode == "threads":
-        n = workers or _local_workers()
+        n = workers or local_workers()
         with concurrent.futures.ThreadPoolExecutor(max_workers=n) as pool:
             return _pump(lambda k, w: pool.submit(compute_block, job, w, k), blocks,
                          on_result, 2 * n, cancelled,
@@ -359,7 +406,7 @@ def run_blocks(job, blocks, on_result, mode="threads", workers=None, scheduler=N
     if mode == "processes":
         import multiprocessing
 
-        n = workers or _local_workers()
+        n = workers or local_workers()
         ctx = multiprocessing.get_context("fork")
         with concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=ctx,
                                                     initializer=_set_job,

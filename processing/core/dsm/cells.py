@@ -76,14 +76,26 @@ def correct_ecef(spec, points_ecef):
 CHUNK_POINTS = 65536
 
 
-def exact_corrections(spec, grid, i, j, h, ecef=None):
-    """:func:`_exact` in chunks of CHUNK_POINTS (same results, bounded memory)."""
+def exact_corrections(spec, grid, i, j, h, ecef=None, workers=1):
+    """:func:`_exact` in chunks of CHUNK_POINTS (same results, bounded memory), on
+    ``workers`` threads when there are several chunks (the lattice's nodes and checks,
+    computed before the blocks start)."""
     i, j, h = (np.asarray(a, float).ravel() for a in (i, j, h))
     if i.size <= CHUNK_POINTS:
         return _exact(spec, grid, i, j, h, ecef)
-    parts = [_exact(spec, grid, i[s:s + CHUNK_POINTS], j[s:s + CHUNK_POINTS],
-                    h[s:s + CHUNK_POINTS], None if ecef is None else ecef[s:s + CHUNK_POINTS])
-             for s in range(0, i.size, CHUNK_POINTS)]
+
+    def part(s):
+        return _exact(spec, grid, i[s:s + CHUNK_POINTS], j[s:s + CHUNK_POINTS],
+                      h[s:s + CHUNK_POINTS], None if ecef is None else ecef[s:s + CHUNK_POINTS])
+
+    starts = range(0, i.size, CHUNK_POINTS)
+    if workers > 1:
+        import concurrent.futures
+
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            parts = list(pool.map(part, starts))
+    else:
+        parts = [part(s) for s in starts]
     return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
             np.concatenate([p[2] for p in parts], axis=1))
 

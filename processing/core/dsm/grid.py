@@ -128,6 +128,28 @@ class RasterGrid:
                 fast = self._fast
         return fast
 
+    def enu_per_cell(self, i, j):
+        """ENU metres of a unit step of the cell index at cells (i, j) (arrays (N,))
+        on the ellipsoid (raster height −N): (N, 2, 2) [[∂E/∂i, ∂E/∂j], [∂N/∂i,
+        ∂N/∂j]] by central differences (±½ cell) of :meth:`to_ecef` projected on the
+        ENU axes at the cell, and the radii of curvature (N,) in the prime vertical
+        and the meridian (m): a step at ellipsoidal height h is (1 + h/radius) times
+        longer, east and north."""
+        i, j = (np.asarray(a, float).ravel() for a in (i, j))
+        n = i.size
+        offsets = np.array([(0.0, 0.0), (0.5, 0.0), (-0.5, 0.0), (0.0, 0.5), (0.0, -0.5)])
+        p = self.to_ecef((i[None] + offsets[:, :1]).ravel(), (j[None] + offsets[:, 1:]).ravel(),
+                         np.full(5 * n, -self.geoid_undulation_m)).reshape(5, n, 3)
+        steps = p[1:]
+        lon, lat, _ = geodesy.ecef_to_geodetic(p[0])
+        basis = geodesy.enu_basis(lon, lat)                      # (N, 3, 3) columns E, N, U
+        d_i = np.einsum("nkc,nk->nc", basis, steps[0] - steps[1])[:, :2]
+        d_j = np.einsum("nkc,nk->nc", basis, steps[2] - steps[3])[:, :2]
+        s2 = np.sin(np.radians(lat)) ** 2
+        w = np.sqrt(1.0 - geodesy.WGS84_E2 * s2)
+        radii = (geodesy.WGS84_A / w, geodesy.WGS84_A * (1.0 - geodesy.WGS84_E2) / w ** 3)
+        return np.stack([d_i, d_j], axis=-1), radii
+
     def metres_per_cell_proj(self):
         """:meth:`metres_per_cell` through PROJ (no fast path)."""
         ci, cj = 0.5 * (self.width - 1), 0.5 * (self.height - 1)

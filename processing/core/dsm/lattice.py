@@ -378,7 +378,7 @@ def _kink_radii(spec):
     return out
 
 
-def _node_values(spec, grid, i_nodes, j_nodes, h_nodes, shift=None):
+def _node_values(spec, grid, i_nodes, j_nodes, h_nodes, shift=None, workers=1):
     """The node values: cells.FIELDS, then the straight back-projection of the node
     into both photos (x1, y1, x2, y2, mm: IMAGE_FIELDS), which lets the block runner
     tell the cells both photos see without transforming each cell."""
@@ -387,14 +387,14 @@ def _node_values(spec, grid, i_nodes, j_nodes, h_nodes, shift=None):
         kk = kk - shift[None]
     ii, jj, kk = ii.ravel(), jj.ravel(), kk.ravel()
     ecef = grid.to_ecef(ii, jj, kk)
-    _, _, values = cells.exact_corrections(spec, grid, ii, jj, kk, ecef)
+    _, _, values = cells.exact_corrections(spec, grid, ii, jj, kk, ecef, workers)
     (x1, y1), (x2, y2) = cells.image_points(spec, ecef)
     values = np.concatenate([values, np.stack([x1, y1, x2, y2])])
     shape = (len(h_nodes), len(j_nodes), len(i_nodes))
     return values.reshape((values.shape[0],) + shape), None
 
 
-def _axis_error(lat, spec, grid, axis, mpc, rng, exact):
+def _axis_error(lat, spec, grid, axis, mpc, rng, exact, workers=1):
     """Largest difference at the midpoints along ``axis`` (0: i, 1: j, 2: h), in the
     boxes that are not ``exact``."""
     nodes = [lat.i_nodes, lat.j_nodes, lat.h_nodes]
@@ -410,7 +410,7 @@ def _axis_error(lat, spec, grid, axis, mpc, rng, exact):
         keep = rng.choice(keep, AXIS_CHECK_POINTS, replace=False)
     ii, jj, kk = ii[keep], jj[keep], kk[keep]
     kk = 2 * kk - lat.to_s(ii, jj, kk)             # s -> h
-    ok, _, ex = cells.exact_corrections(spec, grid, ii, jj, kk)
+    ok, _, ex = cells.exact_corrections(spec, grid, ii, jj, kk, workers=workers)
     approx = lat.interpolate(ii, jj, kk, range(len(cells.FIELDS)))
     good = ok & np.all(np.isfinite(approx), axis=0)
     if not np.any(good):
@@ -429,14 +429,16 @@ def _table_heights(spec):
 
 
 def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, seed=0,
-                  progress=None, n_cells=None):
+                  progress=None, n_cells=None, workers=1):
     """The lattice for ``grid`` (dsm.grid.RasterGrid) over heights [h_min, h_max] (m)
     whose interpolation agrees with exact correction to ``accuracy_m`` (m) at the
     checked points (see the module docstring).  ``accuracy_m`` 0: a coarse lattice
     whose boxes are all exact (it serves only to bound the horizontal shift).
     ``n_cells``: the raster's valid cells; the nodes and their checks cost about
     twice the nodes' number in exact corrections, so the lattice gets at most
-    n_cells / CELLS_PER_NODE nodes (a lattice that does not fit: all boxes exact)."""
+    n_cells / CELLS_PER_NODE nodes (a lattice that does not fit: all boxes exact).
+    ``workers``: threads for the exact corrections of the nodes and checks (the
+    same lattice whatever their number)."""
     if n_cells is not None:
         max_nodes = min(max_nodes, int(n_cells // CELLS_PER_NODE))
     rng = np.random.default_rng(seed)
@@ -452,7 +454,7 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
          max(1, math.ceil(grid.height * mpc[1] / side * 8)), 1]
     coarse = [np.linspace(lo_i, hi_i, n[0] + 1), np.linspace(lo_j, hi_j, n[1] + 1),
               np.array([h_min, h_max])]
-    values, _ = _node_values(spec, grid, *coarse)
+    values, _ = _node_values(spec, grid, *coarse, workers=workers)
     if accuracy_m <= 0:
         lat = Lattice(*coarse, values)
         lat.exact_box[:] = True
@@ -494,7 +496,7 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         nodes = [np.linspace(lo_i, hi_i, n[0] + 1), np.linspace(lo_j, hi_j, n[1] + 1),
                  h_nodes if h_nodes is not None else np.linspace(h_min, h_max, n[2] + 1)]
         shift = shift_of(nodes[0], nodes[1]) if shift_of else None
-        values, _ = _node_values(spec, grid, *nodes, shift)
+        values, _ = _node_values(spec, grid, *nodes, shift, workers)
         lat = Lattice(nodes[0], nodes[1], nodes[2], values, h_order, shift)
         exact = _static_exact(lat, spec, grid)
         # boxes too big for the kink test (their radius range is wide) are exact:
@@ -514,7 +516,7 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         if (kink_grow and rounds <= 12
                 and (2 * sizes[0] - 1) * (2 * sizes[1] - 1) * sizes[2] <= max_nodes):
             skip |= {0, 1}
-        errors = [0.0 if a in skip else _axis_error(lat, spec, grid, a, mpc, rng, exact)
+        errors = [0.0 if a in skip else _axis_error(lat, spec, grid, a, mpc, rng, exact, workers)
                   for a in range(3)]
         if progress is not None:
             progress(rounds, lat.n_nodes, errors)
@@ -527,7 +529,7 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
             break
         n = new
     lat.exact_box = exact
-    _check_boxes(lat, spec, grid, accuracy_m, mpc)
+    _check_boxes(lat, spec, grid, accuracy_m, mpc, workers)
     lat.inside_box = _inside_boxes(lat, spec)
     return lat
 
@@ -609,7 +611,7 @@ def _static_exact(lat, spec, grid):
     return exact
 
 
-def _check_boxes(lat, spec, grid, accuracy_m, mpc):
+def _check_boxes(lat, spec, grid, accuracy_m, mpc, workers=1):
     """Check the centre of every box not yet exact; mark those that fail exact and
     record the largest difference found in the boxes that stay interpolated."""
     exact = lat.exact_box
@@ -619,7 +621,7 @@ def _check_boxes(lat, spec, grid, accuracy_m, mpc):
         cj = 0.5 * (lat.j_nodes[b] + lat.j_nodes[b + 1])
         ch = 0.5 * (lat.h_nodes[k] + lat.h_nodes[k + 1])
         ch = 2 * ch - lat.to_s(ci, cj, ch)             # s -> h
-        good, _, ex = cells.exact_corrections(spec, grid, ci, cj, ch)
+        good, _, ex = cells.exact_corrections(spec, grid, ci, cj, ch, workers=workers)
         approx = lat.interpolate(ci, cj, ch, range(len(cells.FIELDS)))
         diff = difference_m(approx, ex, mpc)
         fail = ~good | (diff > 0.5 * accuracy_m)

@@ -162,7 +162,8 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
     say(f"Grid {grid.width} × {grid.height} cells, heights {h_min:.1f} … {h_max:.1f} m.")
     per_node = CELLS_PER_NODE if cells_per_node is None else cells_per_node
     lat = build_lattice(spec, grid, h_min, h_max, accuracy_m,
-                        n_cells=grid.width * grid.height / per_node * CELLS_PER_NODE)
+                        n_cells=grid.width * grid.height / per_node * CELLS_PER_NODE,
+                        workers=1 if mode == "serial" else (workers or blocks.local_workers()))
     n_boxes = lat.exact_box.size
     n_exact_boxes = int(np.count_nonzero(lat.exact_box))
     if accuracy_m > 0:

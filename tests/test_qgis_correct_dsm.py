@@ -4,6 +4,7 @@ The input DSM is the straight-ray oracle's (processing/core/simulation/dsm.py) o
 sloped surface, written here with GDAL; the truth is the surface.
 """
 import json
+import os
 
 import numpy as np
 import pytest
@@ -83,9 +84,18 @@ def test_correctdsm_recovers_the_surface(qgis_app, tmp_path, data):
     assert 0.0 <= res["ACCURACY_CHECKED"] <= 1e-4
     d_up = _read(corr, 3)
     assert np.nanmax(np.abs(d_up)) == pytest.approx(res["MAX_D_UP"], rel=1e-6)
-    text = open(rep, encoding="utf-8").read()
+    with open(rep, encoding="utf-8") as handle:
+        text = handle.read()
     assert "Accuracy check" in text and text.count("<img") == 3
     assert "raytrace" in text
+    # the run details name each parameter by its label, with its id
+    from qgis.core import QgsApplication
+
+    alg = QgsApplication.processingRegistry().algorithmById("stereorefraction:correctdsm")
+    for name in ("INPUT", "CAMERAS", "REFRACTION_MODEL", "ACCURACY", "RESAMPLING"):
+        assert f"{alg.parameterDefinition(name).description()} ({name})" in text
+    distortion = f"{alg.parameterDefinition('DISTORTION').description()} (DISTORTION)"
+    assert text[text.index(distortion):].split("</tr>")[0].count("corrected") == 1
 
 
 @pytest.mark.parametrize("change,message", [
@@ -153,3 +163,55 @@ def test_a_camera_file_of_another_place_fails_and_keeps_no_output(qgis_app, tmp_
         _run({"INPUT": data["dsm"], "CAMERAS": str(cams), "OUTPUT": str(out),
               "CORRECTIONS": str(corr)})
     assert not out.exists() and not corr.exists()
+
+
+def test_the_input_is_never_an_output(qgis_app, tmp_path, data):
+    """OUTPUT or CORRECTIONS naming the input raster (even through a link) is refused
+    before anything is written, and the input stays as it was."""
+    import shutil
+
+    from qgis.core import QgsProcessingException
+
+    src = tmp_path / "in.tif"
+    shutil.copy(data["dsm"], src)
+    link = tmp_path / "link.tif"
+    os.symlink(src, link)
+    before = src.read_bytes()
+    for params in ({"OUTPUT": str(link)},
+                   {"OUTPUT": str(tmp_path / "o.tif"), "CORRECTIONS": str(src)}):
+        with pytest.raises(QgsProcessingException, match="the input is never written over"):
+            _run({"INPUT": str(src), "CAMERAS": data["cams"], **params})
+    assert src.read_bytes() == before
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_outputs_appear_under_their_names_only_when_complete(qgis_app, tmp_path, data):
+    """While the run writes, the files are temporary (``.partial-``) names beside the
+    destinations: a killed run leaves nothing that looks complete. A failed run keeps
+    an earlier file of the destination's name as it was and leaves no temporary file."""
+    from qgis.core import QgsProcessingException, QgsProcessingFeedback
+
+    out, corr = tmp_path / "out.tif", tmp_path / "corr.tif"
+    seen = []
+    feedback = QgsProcessingFeedback()
+    feedback.progressChanged.connect(lambda _: seen.append(sorted(os.listdir(tmp_path))))
+    _run({"INPUT": data["dsm"], "CAMERAS": data["cams"], "OUTPUT": str(out),
+          "CORRECTIONS": str(corr)}, feedback)
+    assert seen
+    for names in seen:
+        assert "out.tif" not in names and "corr.tif" not in names
+        assert any(n.startswith("out.partial-") for n in names)
+        assert any(n.startswith("corr.partial-") for n in names)
+    assert out.exists() and corr.exists()
+    assert not [n for n in os.listdir(tmp_path) if ".partial-" in n]
+
+    earlier = out.read_bytes()
+    doc = json.load(open(data["cams"]))
+    for photo in doc["photos"].values():
+        photo["position"][0] += 30.0         # the pair sees none of the DSM: fails
+    cams = tmp_path / "elsewhere.json"
+    cams.write_text(json.dumps(doc))
+    with pytest.raises(QgsProcessingException, match="No cell of the DSM was corrected"):
+        _run({"INPUT": data["dsm"], "CAMERAS": str(cams), "OUTPUT": str(out)})
+    assert out.read_bytes() == earlier
+    assert not [n for n in os.listdir(tmp_path) if ".partial-" in n]

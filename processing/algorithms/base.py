@@ -69,8 +69,6 @@ def enum_value(param, value):
 class StereoAlgorithm(QgsProcessingAlgorithm):
     """Base: translation, icon, group, and help from ``resources/help/<name>.json``."""
 
-    HELP = ""
-
     def tr(self, text):
         return QCoreApplication.translate(type(self).__name__, text)
 
@@ -103,7 +101,7 @@ class StereoAlgorithm(QgsProcessingAlgorithm):
         return super().addOutput(output)
 
     def shortHelpString(self):
-        return help_data.summary_text(self.name()) or self.HELP
+        return help_data.summary_text(self.name())
 
     def helpUrl(self):
         """The algorithm's own help, shipped with the plugin (``docs/help``); written

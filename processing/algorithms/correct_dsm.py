@@ -18,6 +18,7 @@ from ..core.dsm.resample import RESAMPLINGS
 from ..core.formats import cameras
 from ..core.reporting.dsm_report import dsm_report
 from ..core.reporting.report import run_details
+from . import outputs
 from .base import StereoAlgorithm
 from .correction_parameters import add_correction_parameters, correction_values
 
@@ -50,38 +51,6 @@ class CorrectDsmAlgorithm(StereoAlgorithm):
     CORRECTIONS = "CORRECTIONS"
     REPORT = "REPORT"
     DASK_SCHEDULER = "DASK_SCHEDULER"
-
-    HELP = (
-        "<p>Corrects a DSM raster made from a stereo pair by uncorrected software "
-        "(ASP point2dem, Metashape, MicMac, an analytical plotter) for atmospheric "
-        "refraction, lens distortion and, optionally, Earth curvature.</p>"
-        "<p>Every valid cell (x, y, h) is the straight-ray intersection of what the two "
-        "photos recorded: it is corrected as a point in back-projection mode, exactly as "
-        "<i>Correct stereo points</i> does without image fields, which gives the "
-        "correction (d_east, d_north, d_up) at the uncorrected position. The corrected "
-        "surface is then put back onto the input grid: for each output cell q the "
-        "position p with p + dH(p) = q is found by fixed-point iteration and the cell "
-        "gets h(p) + dh(p) (RESAMPLING bilinear, or nearest). On sloped terrain this "
-        "matters: correcting in place would leave an error of slope × horizontal "
-        "shift.</p>"
-        "<p>ACCURACY (m): the corrections are computed exactly at the nodes of a 3D "
-        "lattice over the raster's extent and height range and interpolated per cell, "
-        "with the lattice refined until checks at points that are not nodes agree with "
-        "exact correction to ACCURACY; boxes where a radial distortion table's kink or "
-        "the edge of the photos' coverage passes are corrected cell by cell. "
-        "ACCURACY_CHECKED reports the largest difference found. ACCURACY = 0 corrects "
-        "every cell exactly.</p>"
-        "<p>Nodata stays nodata; valid cells that the two photos do not both see are "
-        "rejected (nodata in OUTPUT, counted in CELLS_REJECTED). OUTPUT is a GeoTIFF "
-        "(tiled, DEFLATE-compressed) with the input's grid, CRS and nodata (NaN when the "
-        "input has none), float32 unless the input is float64. CORRECTIONS: float32 "
-        "bands d_east, d_north, d_up (m, East-North-Up at the cell) and miss_after (m, "
-        "intersection residual), of the surface point that lands on each cell.</p>"
-        "<p>The raster is read and written by blocks, so memory does not grow with its "
-        "size; the blocks run on this machine's cores, or on the workers of a Dask "
-        "distributed cluster with DASK_SCHEDULER (tcp://host:8786): the workers must be "
-        "able to import the plugin as the package stereo_refraction and read the input "
-        "at the same path (see the README).</p>")
 
     def name(self):
         return "correctdsm"
@@ -197,9 +166,27 @@ class CorrectDsmAlgorithm(StereoAlgorithm):
         self._tif(self.OUTPUT, out)
         self._tif(self.CORRECTIONS, corr)
         source = layer.source()
-        for name, path in ((self.OUTPUT, out), (self.CORRECTIONS, corr)):
-            if path and os.path.abspath(path) == os.path.abspath(source):
-                raise QgsProcessingException(f"{name} must not overwrite the INPUT raster")
+        # written under temporary names beside the destinations and renamed at the end
+        # of a successful run: a failed, cancelled or killed run leaves no file under
+        # a name the user asked for, and an earlier file there stays as it was
+        guard = outputs.OutputGuard(parameters, context,
+                                    {self.INPUT: source, self.CAMERAS: cams_path}, (),
+                                    {self.OUTPUT: out, self.CORRECTIONS: corr,
+                                     self.REPORT: report})
+        guard.check()
+        try:
+            results = self._correct(parameters, context, feedback, spec, p, cams_path, pair,
+                                    source, band, guard)
+        except BaseException:
+            guard.abort()
+            raise
+        return guard.commit(results)
+
+    def _correct(self, parameters, context, feedback, spec, p, cams_path, pair, source,
+                 band, guard):
+        out = guard.report_path(self.OUTPUT)
+        corr = guard.report_path(self.CORRECTIONS)
+        report = guard.report_path(self.REPORT)
         scheduler = self.parameterAsString(parameters, self.DASK_SCHEDULER, context).strip()
         resampling = self.parameterAsEnumString(parameters, self.RESAMPLING, context)
         feedback.pushInfo(f"Pair {pair[0]}/{pair[1]}, refraction {spec.model_name}, "
@@ -224,26 +211,15 @@ class CorrectDsmAlgorithm(StereoAlgorithm):
             feedback.pushInfo(f"{count} cells rejected: {reason}")
         if res["CELLS_IN"] and res["CELLS_CORRECTED"] == 0:
             # an output without one corrected cell cannot be right: fail, keep nothing
-            for path in (out, corr):
-                for f in (path, f"{path}.aux.xml") if path else ():
-                    if os.path.exists(f):
-                        os.remove(f)
             top = ", ".join(f"{r} ({c})" for r, c in res["reasons"].most_common(3))
             raise QgsProcessingException(
                 f"No cell of the DSM was corrected ({res['CELLS_IN']} valid cells: {top}): "
                 "is the camera file the pair's, and the DSM's CRS right?")
         if report:
-            inputs = run_details(Qgis.QGIS_VERSION) + [("INPUT", source), ("BAND", band), ("CAMERAS", cams_path),
-                      ("pair", f"{pair[0]} / {pair[1]}"),
-                      ("REFRACTION_MODEL", spec.model_name),
-                      ("WAVELENGTH (nm)", f"{spec.wavelength_nm:g}"),
-                      ("ZENITH", spec.zenith), ("DISTORTION", spec.distortion),
-                      ("EARTH_CURVATURE", spec.earth_curvature), ("METHOD", spec.method),
-                      ("GEOID_UNDULATION (m)", f"{spec.geoid_undulation_m:g}"),
-                      ("ACCURACY (m)", f"{p['accuracy']:g}"), ("RESAMPLING", resampling),
-                      ("DASK_SCHEDULER", scheduler or "(this machine)")]
             with open(report, "w", encoding="utf-8") as handle:
-                handle.write(dsm_report(res, inputs))
+                handle.write(dsm_report(res, self._inputs_table(
+                    parameters, context, spec, p, cams_path, pair, source, band, resampling,
+                    scheduler)))
         results = {self.OUTPUT: out}
         if corr:
             results[self.CORRECTIONS] = corr
@@ -251,3 +227,29 @@ class CorrectDsmAlgorithm(StereoAlgorithm):
             results[self.REPORT] = report
         results.update({k: res[k] for k in RESULTS})
         return results
+
+    def _label(self, name):
+        """A parameter's label with its id, as the report names it."""
+        return f"{self.parameterDefinition(name).description()} ({name})"
+
+    def _inputs_table(self, parameters, context, spec, p, cams_path, pair, source, band,
+                      resampling, scheduler):
+        """The report's run details: versions, inputs, pair, models and options, each
+        under its parameter's label."""
+        label = self._label
+        return run_details(Qgis.QGIS_VERSION) + [
+            (label(self.INPUT), source), (label(self.BAND), band),
+            (label(self.CAMERAS), cams_path),
+            (f"{label(self.LEFT)} / {label(self.RIGHT)}", f"{pair[0]} / {pair[1]}"),
+            (label(self.REFRACTION_MODEL), spec.model_name),
+            (label(self.WAVELENGTH), f"{spec.wavelength_nm:g}" if spec.model_name == "raytrace"
+             else "— (only the ray trace uses it)"),
+            (label(self.ZENITH), spec.zenith),
+            (label(self.DISTORTION), "corrected" if spec.distortion else "ignored"),
+            (label(self.EARTH_CURVATURE),
+             "corrected" if spec.earth_curvature else "not corrected"),
+            (label(self.METHOD), spec.method),
+            (label(self.GEOID_UNDULATION), f"{spec.geoid_undulation_m:g}"),
+            (label(self.ACCURACY), f"{p['accuracy']:g}"),
+            (label(self.RESAMPLING), resampling),
+            (label(self.DASK_SCHEDULER), scheduler or "— (this machine's cores)")]

@@ -25,24 +25,6 @@ class ImportCamerasAlgorithm(StereoAlgorithm):
     PHOTOS = "PHOTOS"
     SKIPPED = "SKIPPED"
 
-    HELP = (
-        "<p>Writes the camera file (cameras, photos, pairs) from the orientation another "
-        "program computed, converting rotation conventions, pixel units and datums.</p>"
-        "<ul><li><b>Metashape</b> (.xml, File › Export › Export Cameras…): sensors "
-        "(adjusted calibration, else initial; pixel size from the sensor or PIXEL_SIZE), "
-        "aligned cameras (the others are skipped and counted), groups as strips, the chunk "
-        "or component transform and the chunk CRS.</li>"
-        "<li><b>Ames Stereo Pipeline</b> (.tsai from cam_gen or bundle_adjust; INPUT and "
-        "MORE_INPUTS, one photo per file, id = file name): distortion NULL, TSAI or "
-        "BrownConrady; C and R in POSITION_CRS (default EPSG:4978, ECEF).</li>"
-        "<li><b>Omega-phi-kappa tables</b> (Metashape \"Omega Phi Kappa\", Pix4D calibrated "
-        "external camera parameters): POSITION_CRS required, cameras from INTERIOR; the "
-        "angles are turned from the grid axes to the ENU frame at the nadir point "
-        "(meridian convergence).</li></ul>"
-        "<p>PAIRS: <code>L1,R1;L2,R2</code>; by default consecutive photos of each strip "
-        "or group whose ground footprints overlap. A failed import writes no file. "
-        "Correct stereo points also reads a Metashape .xml directly as CAMERAS.</p>")
-
     def name(self):
         return "importcameras"
 

@@ -45,31 +45,6 @@ class SimulatePairAlgorithm(StereoAlgorithm):
     N_DROPPED = "N_DROPPED"
     RMSE_UNCORRECTED = "RMSE_UNCORRECTED"
 
-    HELP = (
-        "<p>A synthetic stereo pair with known truth: the project's demo data and its "
-        "end-to-end test.</p>"
-        "<p>Ground points on a GRID × GRID regular grid (90 % of the stereo overlap, in "
-        "the local East-North-Up frame at the centre) at GROUND_HEIGHT or on the DEM are "
-        "imaged by the two photos of the MISSION preset (projection centres ±B/2 along "
-        "the flight line, B = (1 − OVERLAP)·format·H/f). Each ray is traced through the "
-        "US Standard Atmosphere 1976 (REFRACTION_MODEL = raytrace: a direct trace, not "
-        "the corrector's table) and arrives turned away from nadir by the refraction "
-        "angle λ; the lens distortion of the preset camera is applied (DISTORTION) and "
-        "Gaussian noise of NOISE_UM µm is added. Points that fall outside the format of "
-        "either photo are dropped (the log says how many).</p>"
-        "<p>POINTS holds the points as uncorrected software intersects them (straight "
-        "rays from the measured coordinates, no distortion removal, no refraction), with "
-        "the measured image coordinates x1, y1, x2, y2 (mm), the photo ids (left = L, "
-        "right = R) and the truth x_ref, y_ref, z_ref, all in OUTPUT_CRS (Z: "
-        "ellipsoidal height for a geographic CRS). CAMERAS is the camera metadata file "
-        "of the pair. Feed both to <i>Correct stereo points</i> to check the correction; "
-        "RMSE_UNCORRECTED is the 3D error (m) before it.</p>"
-        "<p>Presets: genov (f 200 mm, 1:1 200 000, H 240 km, radial table), "
-        "metric_camera (Spacelab 1983, f 305 mm, 230 mm, 250 km, radial table), kh9 "
-        "(f 305 mm, 230×460 mm, 170 km, Brown/OpenCV), aerial (f 153 mm, 230 mm, 3 km, "
-        "Australis photogrammetric). Heights are ellipsoidal; the camera flies at the "
-        "mission height whatever the ground height.</p>")
-
     def name(self):
         return "simulatepair"
 

@@ -55,16 +55,31 @@ def decode(features):
     return x, y, z, reason
 
 
+def _photo_id(v):
+    """One attribute value -> its photo id (str) or None (NULL, empty text)."""
+    if v is None or (isinstance(v, QVariant) and v.isNull()):
+        return None
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    text = str(v)
+    return text if text.strip() else None
+
+
 def photo_ids(values):
     """Attribute values -> photo ids (str) or None for NULL / empty; integers as their
-    digits (a field of type integer holding 12 names photo "12")."""
+    digits (a field of type integer holding 12 names photo "12").  A layer holds few
+    distinct ids: each distinct value is converted once and the values are mapped by
+    dict lookups at C level (no Python loop over the points)."""
+    values = list(values)
     out = np.empty(len(values), dtype=object)
-    for i, v in enumerate(values):
-        if v is None or (isinstance(v, QVariant) and v.isNull()):
-            out[i] = None
-            continue
-        if isinstance(v, float) and v.is_integer():
-            v = int(v)
-        text = str(v)
-        out[i] = text if text.strip() else None
+    if bool in set(map(type, values)):
+        # True == 1 as a dict key would name photo "1" as "True" (or back)
+        out[:] = [_photo_id(v) for v in values]
+        return out
+    try:
+        ids = {v: _photo_id(v) for v in dict.fromkeys(values)}
+    except TypeError:                       # an unhashable value: one by one
+        out[:] = [_photo_id(v) for v in values]
+        return out
+    out[:] = list(map(ids.__getitem__, values))
     return out

@@ -299,8 +299,9 @@ def _pair_codes(left, right):
     """(codes, pairs): codes[i] indexes ``pairs``, the distinct (left, right) photo id
     tuples in order of appearance (an id may be None).  No separator character joins
     the ids, so any id text is safe (a NUL in an id once merged two pairs)."""
-    index = {}
-    codes = np.empty(len(left), dtype=np.intp)
-    for i, pair in enumerate(zip(left, right)):
-        codes[i] = index.setdefault(pair, len(index))
-    return codes, list(index)
+    pairs = list(zip(left, right))
+    distinct = list(dict.fromkeys(pairs))             # first appearance order
+    index = {pair: k for k, pair in enumerate(distinct)}
+    # dict lookups at C level: no Python loop over the points
+    codes = np.fromiter(map(index.__getitem__, pairs), dtype=np.intp, count=len(pairs))
+    return codes, distinct

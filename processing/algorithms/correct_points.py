@@ -302,23 +302,17 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
                              outputs.clash_warning(self.ERRORS, err_renamed)) if w]
         for note in notes:
             feedback.pushWarning(note)
-        sink = err_sink = writer = None
+        reader = self._reader(parameters, context, p)
+        writer = None
         try:
-            with point_writing.sqlite_cache():
-                sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, out_fields,
-                                                  QgsWkbTypes.addZ(QgsWkbTypes.Type.Point),
-                                                  p.source.sourceCrs())
-            if sink is None:
-                raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
-            err_sink, err_dest = self.parameterAsSink(parameters, self.ERRORS, context,
-                                                      err_fields, p.source.wkbType(),
-                                                      p.source.sourceCrs())
-            corrector, writer = self._run(parameters, context, p, screen, sink, err_sink,
-                                          out_fields, err_fields, feedback)
+            writer = point_writing.open_writer(self, parameters, context, p.source, reader,
+                                               out_fields, err_fields, feedback)
+            corrector = self._run(p, screen, reader, writer, feedback)
+            writer.finish()
         finally:
             if writer is not None:
-                writer.close()
-            del sink, err_sink  # flush and close the files
+                writer.close()      # flush and close the files
+        dest, err_dest = writer.dest, writer.err_dest
         warnings = notes + corrector.warnings
         results = {self.OUTPUT: dest}
         if err_dest:
@@ -355,12 +349,9 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
                                              plain[1], CHUNK)
         return point_reading.FeatureReader(p.source, p.fields, CHUNK)
 
-    def _run(self, parameters, context, p, screen, sink, err_sink, out_fields, err_fields,
-             feedback):
+    def _run(self, p, screen, reader, writer, feedback):
         total = p.source.featureCount()
         corrector = PointCorrector(p.job(screen), expected_points=total)
-        writer = point_writing.PointWriter(sink, err_sink, out_fields, err_fields)
-        reader = self._reader(parameters, context, p)
         done = pushed = 0
         for chunk in reader.chunks():
             writer.write(chunk, corrector.correct(chunk))
@@ -374,13 +365,15 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
                 feedback.setProgress(100.0 * done / total)
         if feedback.isCanceled():
             raise QgsProcessingException("canceled: no output was kept")
-        return corrector, writer
+        return corrector
 
     def _write_report(self, report, parameters, context, p, corrector, writer, warnings):
         with open(report, "w", encoding="utf-8") as handle:
             handle.write(correction_report(
                 corrector.stats.summary(), corrector.stats.pair_summaries(),
-                corrector.stats.sample(), self._inputs_table(parameters, context, p), warnings,
+                corrector.stats.sample(),
+                self._inputs_table(parameters, context, p) + [("OUTPUT written by", writer.description)],
+                warnings,
                 sorted(writer.reasons.items(), key=lambda r: -r[1]),
                 [(f"{a} / {b}", t) for (a, b), t in sorted(corrector.standard_points.items())],
                 split=corrector.split))

@@ -86,7 +86,7 @@ def writable_problem(path):
     return None
 
 
-def _static_sink(value, context):
+def static_sink(value, context):
     """(destination string, definition or None) of a sink parameter value."""
     if isinstance(value, QgsProcessingOutputLayerDefinition):
         sink = value.sink
@@ -124,7 +124,7 @@ class OutputGuard:
         self.inputs = {k: file_of(v) for k, v in inputs.items() if file_of(v)}
         self.outputs = []
         for name in sinks:
-            dest, _ = _static_sink(parameters.get(name), context)
+            dest, _ = static_sink(parameters.get(name), context)
             if dest:
                 self.outputs.append(_Output(name, dest, True))
         for name, dest in (files or {}).items():
@@ -239,6 +239,11 @@ class OutputGuard:
     def temporary_files(self):
         """Every temporary file of the run that exists now (for tests and logs)."""
         return [p for o in self.outputs for p in self._partials(o)]
+
+
+def sidecars_of(path):
+    """``path`` and SQLite's journals beside it, those that exist."""
+    return [p for p in [path] + [path + j for j in JOURNALS] if os.path.exists(p)]
 
 
 def _remove(path):

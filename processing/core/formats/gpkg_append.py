@@ -26,6 +26,7 @@ No qgis import.
 """
 import sqlite3
 import time
+from collections import deque
 
 import numpy as np
 
@@ -37,6 +38,11 @@ RTREE_EXTENSION = "gpkg_rtree_index"
 LAST_CHANGE_FORMAT = "%Y-%m-%dT%H:%M:%S"
 #: SQLite page cache of the connection while appending (MB)
 CACHE_MB = 128
+
+
+def _consume(iterator):
+    """Run an iterator to its end in C (the side effects are the point)."""
+    deque(iterator, maxlen=0)
 
 
 class GpkgLayoutError(ValueError):
@@ -124,28 +130,30 @@ class PointAppender:
                                   f"primary key {self.fid}")
         if con.execute(f"SELECT EXISTS (SELECT 1 FROM {quote(self.table)})").fetchone()[0]:
             raise GpkgLayoutError(f"{self.path}: table {self.table} is not empty")
-        rtree = con.execute("SELECT 1 FROM gpkg_extensions WHERE lower(table_name) = lower(?) "
-                            "AND lower(column_name) = lower(?) AND extension_name = ?",
-                            (self.table, self.geom, RTREE_EXTENSION)).fetchone()
         self.rtree = f"rtree_{self.table}_{self.geom}"
-        if rtree is None or con.execute("SELECT 1 FROM sqlite_master WHERE name = ?",
-                                        (self.rtree,)).fetchone() is None:
+        rtree = self._has_table("gpkg_extensions") and con.execute(
+            "SELECT 1 FROM gpkg_extensions WHERE lower(table_name) = lower(?) AND "
+            "lower(column_name) = lower(?) AND extension_name = ?",
+            (self.table, self.geom, RTREE_EXTENSION)).fetchone()
+        if not rtree or not self._has_table(self.rtree):
             raise GpkgLayoutError(f"{self.path}: table {self.table} has no R-tree")
-        self.next_fid = (con.execute(f"SELECT max({quote(self.fid)}) FROM "
-                                     f"{quote(self.table)}").fetchone()[0] or 0) + 1
-        seq = con.execute("SELECT seq FROM sqlite_sequence WHERE name = ?",
-                          (self.table,)).fetchone() if con.execute(
-            "SELECT 1 FROM sqlite_master WHERE name = 'sqlite_sequence'").fetchone() else None
-        if seq is not None:
-            self.next_fid = max(self.next_fid, seq[0] + 1)
+        self.next_fid = 1           # the table is empty: AUTOINCREMENT goes on from seq
+        if self._has_table("sqlite_sequence"):
+            seq = con.execute("SELECT seq FROM sqlite_sequence WHERE name = ?",
+                              (self.table,)).fetchone()
+            if seq is not None:
+                self.next_fid = seq[0] + 1
         self.fid_index = None if fid_name is None else names.index(fid_name)
-        cols = [self.fid if n == fid_name else n for n in names]
+        cols = [self.fid if n == fid_name else n for n in names] + [self.geom]
         if fid_name is None:
-            cols = [self.fid] + cols
-        cols.append(self.geom)
+            cols.append(self.fid)
         self._insert = (f"INSERT INTO {quote(self.table)} ({', '.join(map(quote, cols))}) "
                         f"VALUES ({', '.join('?' * len(cols))})")
         self._insert_rtree = f"INSERT INTO {quote(self.rtree)} VALUES (?, ?, ?, ?, ?)"
+
+    def _has_table(self, name):
+        return self.con.execute("SELECT 1 FROM sqlite_master WHERE name = ?",
+                                (name,)).fetchone() is not None
 
     def _drop_triggers(self):
         self._triggers = self.con.execute(
@@ -157,8 +165,10 @@ class PointAppender:
     # ------------------------------------------------------------------ writing
     def append(self, rows, x, y, z=None):
         """Insert features: ``rows`` lists of attribute values in ``names`` order (plain
-        Python values: int, float, str, None), x, y (z) float64 arrays of their points
-        in the layer CRS (z ignored for a 2D table). Returns their feature ids."""
+        Python values: int, float, str, None; each list is extended in place by the
+        geometry blob and the id, so no row is copied), x, y (z) float64 arrays of
+        their points in the layer CRS (z ignored for a 2D table). Returns their
+        feature ids."""
         n = len(rows)
         if not n:
             return []
@@ -166,15 +176,15 @@ class PointAppender:
         y = np.asarray(y, dtype=float)
         blobs = point_blobs(x, y, np.asarray(z, dtype=float) if self.has_z else None,
                             self.srs_id)
+        _consume(map(list.append, rows, blobs))
         if self.fid_index is None:
             fids = list(range(self.next_fid, self.next_fid + n))
-            params = [[f] + r + [b] for f, r, b in zip(fids, rows, blobs)]
+            _consume(map(list.append, rows, fids))
         else:
             fids = [r[self.fid_index] for r in rows]
-            if any(not isinstance(f, int) for f in fids):
+            if not all(type(f) is int for f in fids):
                 raise ValueError(f"{self.path}: a feature id that is no integer")
-            params = [r + [b] for r, b in zip(rows, blobs)]
-        self.con.executemany(self._insert, params)
+        self.con.executemany(self._insert, rows)
         xs, ys = x.tolist(), y.tolist()
         self.con.executemany(self._insert_rtree, zip(fids, xs, xs, ys, ys))
         self.next_fid = max(self.next_fid, max(fids) + 1)

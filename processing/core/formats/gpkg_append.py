@@ -11,10 +11,12 @@ GeoPackage tables (``gpkg_contents``, ``gpkg_geometry_columns``, the
 on the table (the R-tree triggers call ``ST_IsEmpty``/``ST_MinX``..., SQL functions
 that GDAL registers and plain SQLite lacks; the feature-count triggers would cost a
 statement a row), and inside one transaction inserts per chunk the rows with their
-GeoPackage geometry blobs (:func:`point_blobs`) and the R-tree entries. :meth:`finish`
-writes what GDAL writes when it closes the file (the extent and ``last_change`` in
-``gpkg_contents``, ``gpkg_ogr_contents.feature_count``), recreates the triggers from
-their saved SQL and commits; :meth:`abort` rolls everything back. The connection's
+GeoPackage geometry blobs (:func:`point_blobs`). :meth:`finish` builds the R-tree
+(packed bottom-up by rtree_pack, ~1.5 s for a million points against ~10 s entry by
+entry; entry by entry when the R-tree is not the empty one GDAL makes or
+``pack_rtree=False``), writes what GDAL writes when it closes the file (the extent and
+``last_change`` in ``gpkg_contents``, ``gpkg_ogr_contents.feature_count``), recreates
+the triggers from their saved SQL and commits; :meth:`abort` rolls everything back. The connection's
 settings (``synchronous=OFF``, an in-memory rollback journal, a bigger page cache)
 are per connection: nothing non-standard stays in the file.
 
@@ -29,6 +31,8 @@ import time
 from collections import deque
 
 import numpy as np
+
+from . import rtree_pack
 
 __all__ = ["PointAppender", "GpkgLayoutError", "point_blobs", "quote"]
 
@@ -85,9 +89,12 @@ class PointAppender:
     the primary key and the geometry, when it has rows or no R-tree.
     """
 
-    def __init__(self, path, names, fid_name=None):
+    def __init__(self, path, names, fid_name=None, pack_rtree=True):
         self.path = path
+        self.pack_rtree = pack_rtree
+        self._entries = []          # (ids, x, y) of every chunk, for the packed R-tree
         self.count = 0
+        self.rtree_packed = False   # True once finish() packed the R-tree
         self.extent = [np.inf, np.inf, -np.inf, -np.inf]    # min x, min y, max x, max y
         self._triggers = []
         self.con = sqlite3.connect(path, isolation_level=None)
@@ -185,8 +192,10 @@ class PointAppender:
             if not all(type(f) is int for f in fids):
                 raise ValueError(f"{self.path}: a feature id that is no integer")
         self.con.executemany(self._insert, rows)
-        xs, ys = x.tolist(), y.tolist()
-        self.con.executemany(self._insert_rtree, zip(fids, xs, xs, ys, ys))
+        if self.pack_rtree:
+            self._entries.append((np.asarray(fids, dtype=np.int64), x.copy(), y.copy()))
+        else:
+            self._insert_entries(fids, x, y)
         self.next_fid = max(self.next_fid, max(fids) + 1)
         self.count += n
         e = self.extent
@@ -194,10 +203,28 @@ class PointAppender:
                        max(e[2], x.max()), max(e[3], y.max())]
         return fids
 
+    def _insert_entries(self, fids, x, y):
+        xs, ys = np.asarray(x).tolist(), np.asarray(y).tolist()
+        self.con.executemany(self._insert_rtree, zip(np.asarray(fids).tolist(), xs, xs, ys, ys))
+
+    def _build_rtree(self):
+        """The R-tree of everything appended: packed (rtree_pack) when it is the empty
+        2D R-tree GDAL makes, else entry by entry through SQLite."""
+        if not self._entries:
+            return
+        ids, x, y = (np.concatenate(parts) for parts in zip(*self._entries))
+        self._entries = []
+        try:
+            rtree_pack.pack_points(self.con, self.rtree, ids, x, y)
+            self.rtree_packed = True
+        except rtree_pack.PackError:
+            self._insert_entries(ids, x, y)
+
     # ------------------------------------------------------------------ the end
     def finish(self):
-        """Extent, feature count and triggers back, commit, close."""
+        """R-tree, extent, feature count and triggers back, commit, close."""
         con = self.con
+        self._build_rtree()
         total = con.execute(f"SELECT count(*) FROM {quote(self.table)}").fetchone()[0]
         if self.count:
             old = con.execute("SELECT min_x, min_y, max_x, max_y FROM gpkg_contents "

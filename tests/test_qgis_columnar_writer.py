@@ -221,7 +221,7 @@ def test_cancel_or_failure_on_the_fast_path_leaves_nothing(qgis_app, tmp_path, s
             self.cancel()
 
     calls = []
-    append, finish = gpkg_append.PointAppender.append, gpkg_append.PointAppender.finish
+    append = gpkg_append.PointAppender.append
 
     def failing_append(self, *args):
         calls.append(self.path)
@@ -254,7 +254,6 @@ def test_cancel_or_failure_on_the_fast_path_leaves_nothing(qgis_app, tmp_path, s
     assert writers_used == ["ColumnarWriter"]
     assert how == "cancel" or calls
     assert os.listdir(out) == []
-    del finish
 
 
 @pytest.mark.parametrize("case,problem", [

@@ -372,8 +372,8 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
             handle.write(correction_report(
                 corrector.stats.summary(), corrector.stats.pair_summaries(),
                 corrector.stats.sample(),
-                self._inputs_table(parameters, context, p) + [("OUTPUT written by", writer.description)],
-                warnings,
+                self._inputs_table(parameters, context, p)
+                + [("OUTPUT written by", writer.description)], warnings,
                 sorted(writer.reasons.items(), key=lambda r: -r[1]),
                 [(f"{a} / {b}", t) for (a, b), t in sorted(corrector.standard_points.items())],
                 split=corrector.split))

@@ -16,9 +16,9 @@ GeoPackage geometry blobs (:func:`point_blobs`). :meth:`finish` builds the R-tre
 entry; entry by entry when the R-tree is not the empty one GDAL makes or
 ``pack_rtree=False``), writes what GDAL writes when it closes the file (the extent and
 ``last_change`` in ``gpkg_contents``, ``gpkg_ogr_contents.feature_count``), recreates
-the triggers from their saved SQL and commits; :meth:`abort` rolls everything back. The connection's
-settings (``synchronous=OFF``, an in-memory rollback journal, a bigger page cache)
-are per connection: nothing non-standard stays in the file.
+the triggers from their saved SQL and commits; :meth:`abort` rolls everything back.
+The connection's settings (``synchronous=OFF``, an in-memory rollback journal, a
+bigger page cache) are per connection: nothing non-standard stays in the file.
 
 Geometry blob (GeoPackage 1.2 §2.1.3, as GDAL writes a point): ``"GP"``, version 0,
 flags 0x01 (little-endian, no envelope, not empty), srs_id (int32 LE), then ISO WKB
@@ -40,8 +40,10 @@ __all__ = ["PointAppender", "GpkgLayoutError", "point_blobs", "quote"]
 RTREE_EXTENSION = "gpkg_rtree_index"
 #: gpkg_contents.last_change as GDAL writes it (UTC, milliseconds)
 LAST_CHANGE_FORMAT = "%Y-%m-%dT%H:%M:%S"
-#: SQLite page cache of the connection while appending (MB)
-CACHE_MB = 128
+#: SQLite page cache of the connection while appending (MB): rows are appended in
+#: key order and the R-tree is packed, so nothing is read back; 128 MB was no faster
+#: for a million points and cost 115 MB of peak memory
+CACHE_MB = 16
 
 
 def _consume(iterator):

@@ -243,3 +243,161 @@ def test_layers_to_load_name_the_destination_not_the_temporary_file(setup, tmp_p
         expected.append(str(tmp_path / "err.gpkg"))
     assert keys == sorted(expected)
     assert res["OUTPUT"] == str(tmp_path / "out.gpkg")
+
+
+def _tables(path):
+    from osgeo import ogr
+
+    ds = ogr.Open(str(path))
+    return {ds.GetLayer(i).GetName(): ds.GetLayer(i).GetFeatureCount()
+            for i in range(ds.GetLayerCount())}
+
+
+def _table_uri(path, table):
+    """QGIS's "Save to GeoPackage…" destination: a table of a GeoPackage."""
+    return f"ogr:dbname='{path}' table=\"{table}\" (geom)"
+
+
+@pytest.fixture
+def project_gpkg(tmp_path, setup):
+    """A GeoPackage of the user's with two tables of their own (copies of the input)."""
+    from osgeo import gdal
+
+    path = tmp_path / "project.gpkg"
+    for name, mode in (("keep", None), ("other", "update")):
+        gdal.VectorTranslate(str(path), str(setup[0]), layerName=name, accessMode=mode,
+                             format="GPKG")
+    return path
+
+
+def test_a_failed_run_into_a_table_keeps_the_users_table(setup, tmp_path, monkeypatch,
+                                                         project_gpkg, helpers):
+    """A table of an existing GeoPackage as OUTPUT (QGIS's "Save to GeoPackage…"): the
+    features go to a temporary table of that file; a failed run drops it and leaves the
+    table of that name as it was (QGIS's sink would have replaced it when created)."""
+    from qgis.core import QgsProcessingException
+
+    from stereo_refraction.processing.algorithms import correct_points
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    before = _tables(project_gpkg)
+    layer, cams = setup
+    params = helpers.base_params(tmp_path, layer, cams)
+    params.update(OUTPUT=_table_uri(project_gpkg, "keep"), REPORT=str(tmp_path / "r.html"))
+    monkeypatch.setattr(correct_points, "correction_report", boom)
+    with pytest.raises((QgsProcessingException, OSError)):
+        helpers.run(params)
+    assert _tables(project_gpkg) == before
+    from osgeo import ogr
+
+    ds = ogr.Open(str(project_gpkg))                # (kept: its layers die with it)
+    assert ds.GetLayerByName("keep").GetLayerDefn().GetFieldIndex("d_up") < 0  # theirs
+
+
+def test_a_run_into_a_table_replaces_it_only_at_the_end(setup, tmp_path, monkeypatch,
+                                                        project_gpkg, helpers):
+    from stereo_refraction.processing.algorithms import point_writing
+
+    layer, cams = setup
+    params = helpers.base_params(tmp_path, layer, cams)
+    params["OUTPUT"] = _table_uri(project_gpkg, "keep")
+    seen = []
+    original = point_writing.PointWriter.write
+
+    def spy(self, *args):
+        seen.append(_tables(project_gpkg))
+        return original(self, *args)
+
+    monkeypatch.setattr(point_writing.PointWriter, "write", spy)
+    res = helpers.run(params)
+    assert seen
+    during = seen[0]
+    assert set(during) - {"keep", "other"} and all("_partial_" in t
+                                                   for t in set(during) - {"keep", "other"})
+    assert during["keep"] == _tables(setup[0])["in"]          # still the user's table
+    after = _tables(project_gpkg)
+    assert set(after) == {"keep", "other"}
+    assert after["keep"] == res["POINTS_CORRECTED"] > 0
+    assert res["OUTPUT"].endswith("|layername=keep")
+    from osgeo import ogr
+
+    ds = ogr.Open(str(project_gpkg))
+    assert ds.GetLayerByName("keep").GetLayerDefn().GetFieldIndex("d_up") >= 0
+    # the spatial index went with the table
+    rows = ds.ExecuteSQL('SELECT COUNT(*) FROM "rtree_keep_geom"')
+    assert rows.GetNextFeature().GetField(0) == after["keep"]
+    ds.ReleaseResultSet(rows)
+
+
+def test_a_new_table_and_a_new_file_through_a_table_destination(setup, tmp_path, monkeypatch,
+                                                                project_gpkg, helpers):
+    from qgis.core import QgsProcessingException
+
+    from stereo_refraction.processing.algorithms import correct_points
+
+    layer, cams = setup
+    params = helpers.base_params(tmp_path, layer, cams)
+    params["OUTPUT"] = _table_uri(project_gpkg, "new table")
+    res = helpers.run(params)
+    assert _tables(project_gpkg)["new table"] == res["POINTS_CORRECTED"]
+    assert set(_tables(project_gpkg)) == {"keep", "other", "new table"}
+    # a file that did not exist: created by the run, removed by a failed one
+    fresh = tmp_path / "fresh.gpkg"
+    params["OUTPUT"] = _table_uri(fresh, "t")
+    params["REPORT"] = str(tmp_path / "r.html")
+    monkeypatch.setattr(correct_points, "correction_report",
+                        lambda *a, **k: (_ for _ in ()).throw(OSError("disk full")))
+    with pytest.raises((QgsProcessingException, OSError)):
+        helpers.run(params)
+    assert not fresh.exists()
+    assert not [f for f in os.listdir(tmp_path) if f.startswith("fresh.gpkg")]
+
+
+def test_the_input_file_is_never_a_table_destination(setup, tmp_path, helpers):
+    """Neither the input's own table nor another table of its GeoPackage (as for
+    ``|layername=`` destinations: the input's file is never written), and the input
+    stays as it was."""
+    from qgis.core import QgsProcessingException
+
+    layer, cams = setup
+    before = digest(layer)
+    params = helpers.base_params(tmp_path, layer, cams)
+    for table in ("in", "corrected"):
+        params["OUTPUT"] = _table_uri(layer, table)
+        with pytest.raises(QgsProcessingException, match="OUTPUT: .* is the input"):
+            helpers.run(params)
+    assert digest(layer) == before
+
+
+def test_output_and_errors_as_two_tables_of_one_geopackage(setup, tmp_path, project_gpkg,
+                                                           helpers, sim):
+    layer, cams = setup
+    params = helpers.base_params(tmp_path, layer, cams)
+    params.update(OUTPUT=_table_uri(project_gpkg, "corrected"),
+                  ERRORS=_table_uri(project_gpkg, "rejected"))
+    res = helpers.run(params)
+    tables = _tables(project_gpkg)
+    assert tables["corrected"] == res["POINTS_CORRECTED"] > 0
+    assert tables["rejected"] == res["POINTS_REJECTED"]
+    assert tables["corrected"] + tables["rejected"] == res["POINTS_IN"]
+    assert {"keep", "other"} <= set(tables) and not [t for t in tables if "_partial_" in t]
+
+
+def test_a_layername_suffix_is_a_table_of_that_geopackage(setup, tmp_path, project_gpkg,
+                                                          helpers):
+    """``project.gpkg|layername=x`` (a layer source's form) adds or replaces the table x
+    of project.gpkg, as the ogr: form does; QGIS 3.22 alone would write a file named
+    ``project.gpkg|layername=x.gpkg``. A file that does not exist yet is created."""
+    layer, cams = setup
+    params = helpers.base_params(tmp_path, layer, cams)
+    for path, table in ((project_gpkg, "keep"), (project_gpkg, "x"),
+                        (tmp_path / "made.gpkg", "y")):
+        params["OUTPUT"] = f"{path}|layername={table}"
+        res = helpers.run(params)
+        assert res["OUTPUT"] == f"{path}|layername={table}"
+        assert _tables(path)[table] == res["POINTS_CORRECTED"] > 0
+    assert set(_tables(project_gpkg)) == {"keep", "other", "x"}
+    assert set(_tables(tmp_path / "made.gpkg")) == {"y"}
+    assert not [f for f in os.listdir(tmp_path) if "|" in f or "_partial_" in f]

@@ -16,7 +16,12 @@ An :class:`OutputGuard` is made before the first output exists:
   the end of a successful run; :meth:`OutputGuard.abort` removes everything the run
   created after a failure or a cancel.
 
-Destinations that are not plain files (``memory:``, ``TEMPORARY_OUTPUT``, ``ogr:`` and
+A table of a GeoPackage (``ogr:dbname='<file>' table="<name>" (geom)``, QGIS's "Save
+to GeoPackage…") is written as a temporary table ``<name>_partial_<pid>_<n>`` of that
+file; :meth:`OutputGuard.commit` drops the old table of that name (only then) and
+renames the temporary one, :meth:`OutputGuard.abort` drops it (and the file, when the
+run created it).  The input's file is refused as a destination, whatever the table.
+Other destinations that are not plain files (``memory:``, ``TEMPORARY_OUTPUT``,
 ``postgres://`` URIs) are written in place.
 
 :func:`fields_with` gives the output fields: the input's fields, then the added ones.
@@ -52,6 +57,33 @@ def file_of(destination):
         return None
     path = text.split("|")[0]
     return os.path.realpath(os.path.expanduser(path))
+
+
+def table_of(destination):
+    """(file, table, geometry column) of a table destination in a GeoPackage that may
+    hold others: ``ogr:dbname='<file>' table="<name>" (geom)`` (what QGIS's "Save to
+    GeoPackage…" gives) or ``<file>.gpkg|layername=<name>`` (a layer source's form,
+    which QGIS 3.22 would write as a file of that literal name); the file absolute with
+    links resolved; None for anything else."""
+    text = str(destination or "").strip()
+    if text.startswith("ogr:"):
+        from qgis.core import QgsDataSourceUri
+
+        uri = QgsDataSourceUri(text[4:])
+        if not uri.database() or not uri.table():
+            return None
+        return (os.path.realpath(os.path.expanduser(uri.database())), uri.table(),
+                uri.geometryColumn() or "geom")
+    name = _layer_name_given(text)
+    path = text.split("|")[0]
+    if name and path.lower().endswith(".gpkg") and "://" not in path:
+        return os.path.realpath(os.path.expanduser(path)), name, "geom"
+    return None
+
+
+def _layer_name_given(source):
+    parts = str(source).split("|layername=")
+    return parts[1].split("|")[0] if len(parts) > 1 else None
 
 
 def same_file(a, b):
@@ -106,6 +138,15 @@ class _Output:
         self.is_sink = is_sink
         self.temp = None              # temporary file, or None when written in place
         self.layer = ""               # |layername=... of the destination
+        table = table_of(final) if is_sink else None
+        #: a table destination in a GeoPackage (table_of): written as a temporary
+        #: table of that file, renamed at the end (``temp_table``)
+        self.table = table[1] if table else None
+        self.geometry_column = table[2] if table else None
+        if table:
+            self.file = table[0]
+        self.temp_table = None
+        self.file_existed = bool(self.file) and os.path.exists(self.file)
 
 
 
@@ -144,7 +185,8 @@ class OutputGuard:
                         f"file: the input is never written over")
         for i, a in enumerate(files):
             for b in files[i + 1:]:
-                if same_file(a.file, b.file):
+                if same_file(a.file, b.file) and not (a.table and b.table
+                                                      and a.table != b.table):
                     raise QgsProcessingException(
                         f"{a.name} and {b.name} are the same file ({a.file}); give each "
                         "output its own file")
@@ -164,15 +206,29 @@ class OutputGuard:
         o.layer = parts[1].split("|")[0] if len(parts) > 1 else ""
         return o.temp, (o.layer or stem)
 
+    def _temp_table_for(self, o):
+        """The destination string with the table renamed to a temporary one."""
+        from qgis.core import QgsDataSourceUri
+
+        OutputGuard._counter += 1
+        o.temp_table = f"{o.table}_partial_{os.getpid()}_{OutputGuard._counter}"
+        uri = QgsDataSourceUri()
+        uri.setDatabase(o.file)
+        uri.setDataSource("", o.temp_table, o.geometry_column)
+        return "ogr:" + uri.uri(False)
+
     def parameters(self):
         """The parameters with every file sink pointed at its temporary name."""
         params = dict(self._parameters)
         for o in self.outputs:
             if not (o.is_sink and o.file):
                 continue
-            if "|layername=" in o.final and os.path.exists(o.file):
+            if o.table:
+                dest = self._temp_table_for(o)
+            elif "|layername=" in o.final and os.path.exists(o.file):
                 continue    # a layer added to an existing file: written in place
-            dest, _ = self._temp_for(o)
+            else:
+                dest, _ = self._temp_for(o)
             value = params.get(o.name)
             if isinstance(value, QgsProcessingOutputLayerDefinition):
                 new = QgsProcessingOutputLayerDefinition(dest, value.destinationProject)
@@ -205,6 +261,8 @@ class OutputGuard:
         with the destinations and fixes the layers QGIS loads on completion."""
         load = dict(self.context.layersToLoadOnCompletion())
         for o in self.outputs:
+            if o.temp_table:
+                self._commit_table(o, results, load)
             if not o.temp:
                 continue
             partials = self._partials(o)
@@ -230,9 +288,49 @@ class OutputGuard:
         self.context.setLayersToLoadOnCompletion(load)
         return results
 
+    def _commit_table(self, o, results, load):
+        """Replace the destination table by the temporary one (the old table goes only
+        now, after a successful run)."""
+        ds = _open(o.file)
+        if ds is None or ds.GetLayerByName(o.temp_table) is None:
+            raise QgsProcessingException(f"{o.name}: the temporary table {o.temp_table} "
+                                         f"of {o.file} is missing; nothing was replaced")
+        for k in range(ds.GetLayerCount()):
+            if ds.GetLayer(k).GetName() == o.table:
+                ds.DeleteLayer(k)
+                break
+        layer = ds.GetLayerByName(o.temp_table)
+        if hasattr(layer, "Rename"):                       # GDAL >= 3.5
+            layer.Rename(o.table)
+        else:
+            ds.ExecuteSQL(f'ALTER TABLE "{o.temp_table}" RENAME TO "{o.table}"')
+        ds = None
+        for key in list(load):
+            if o.temp_table in key:
+                load[key.replace(o.temp_table, o.table)] = load.pop(key)
+        if o.name in results:
+            results[o.name] = f"{o.file}|layername={o.table}"
+
+    def _abort_table(self, o):
+        if not o.file_existed:
+            for part in [o.file] + [o.file + j for j in JOURNALS]:
+                _remove(part)
+            return
+        ds = _open(o.file)
+        if ds is None:
+            return
+        for k in range(ds.GetLayerCount()):
+            if ds.GetLayer(k).GetName() == o.temp_table:
+                ds.DeleteLayer(k)
+                break
+        ds = None
+
     def abort(self):
-        """Remove everything the run created (temporary outputs and their sidecars)."""
+        """Remove everything the run created (temporary outputs and their sidecars,
+        temporary tables)."""
         for o in self.outputs:
+            if o.temp_table:
+                self._abort_table(o)
             for part in self._partials(o):
                 _remove(part)
 
@@ -244,6 +342,17 @@ class OutputGuard:
 def sidecars_of(path):
     """``path`` and SQLite's journals beside it, those that exist."""
     return [p for p in [path] + [path + j for j in JOURNALS] if os.path.exists(p)]
+
+
+def _open(path, update=True):
+    """The GDAL vector dataset ``path`` (opened for update), or None."""
+    from ..core.osgeo_mode import gdal_osr
+
+    gdal, _ = gdal_osr()
+    try:
+        return gdal.OpenEx(path, gdal.OF_VECTOR | (gdal.OF_UPDATE if update else 0))
+    except RuntimeError:
+        return None
 
 
 def _remove(path):

@@ -20,7 +20,8 @@ from ..core.reporting.dsm_report import dsm_report
 from ..core.reporting.report import run_details
 from . import outputs
 from .base import StereoAlgorithm
-from .correction_parameters import add_correction_parameters, correction_values
+from .correction_parameters import (CorrectionParameterNames, add_correction_parameters,
+                                    correction_values)
 
 RESULTS = ["CELLS_IN", "CELLS_CORRECTED", "CELLS_NODATA", "CELLS_REJECTED", "RMS_D_UP",
            "MAX_D_UP", "MAX_D_HORIZONTAL", "ACCURACY_CHECKED"]
@@ -32,19 +33,12 @@ RESULT_LABELS = {
     "ACCURACY_CHECKED": "Largest difference from exact correction found (m)"}
 
 
-class CorrectDsmAlgorithm(StereoAlgorithm):
+class CorrectDsmAlgorithm(CorrectionParameterNames, StereoAlgorithm):
     INPUT = "INPUT"
     BAND = "BAND"
     CAMERAS = "CAMERAS"
     LEFT = "LEFT"
     RIGHT = "RIGHT"
-    GEOID_UNDULATION = "GEOID_UNDULATION"
-    REFRACTION_MODEL = "REFRACTION_MODEL"
-    WAVELENGTH = "WAVELENGTH"
-    ZENITH = "ZENITH"
-    DISTORTION = "DISTORTION"
-    EARTH_CURVATURE = "EARTH_CURVATURE"
-    METHOD = "METHOD"
     ACCURACY = "ACCURACY"
     RESAMPLING = "RESAMPLING"
     OUTPUT = "OUTPUT"

@@ -29,7 +29,8 @@ from ..core.reporting.report import correction_report, run_details
 from . import outputs, point_reading, point_writing
 from . import plausibility_glue as plausibility
 from .base import StereoAlgorithm
-from .correction_parameters import add_correction_parameters, correction_values
+from .correction_parameters import (CorrectionParameterNames, add_correction_parameters,
+                                    correction_values)
 from .points import check_layer_type
 
 #: features per chunk (the memory of a chunk: ~1 kB a feature)
@@ -88,7 +89,7 @@ class CorrectPointsParams:
                         self.default_pair, self.check, screen)
 
 
-class CorrectPointsAlgorithm(StereoAlgorithm):
+class CorrectPointsAlgorithm(CorrectionParameterNames, StereoAlgorithm):
     INPUT = "INPUT"
     CAMERAS = "CAMERAS"
     LEFT_FIELD = "LEFT_FIELD"
@@ -99,13 +100,6 @@ class CorrectPointsAlgorithm(StereoAlgorithm):
     Y2_FIELD = "Y2_FIELD"
     Z_FIELD = "Z_FIELD"
     DEM = "DEM"
-    GEOID_UNDULATION = "GEOID_UNDULATION"
-    REFRACTION_MODEL = "REFRACTION_MODEL"
-    WAVELENGTH = "WAVELENGTH"
-    ZENITH = "ZENITH"
-    DISTORTION = "DISTORTION"
-    EARTH_CURVATURE = "EARTH_CURVATURE"
-    METHOD = "METHOD"
     CHECK_X_FIELD = "CHECK_X_FIELD"
     CHECK_Y_FIELD = "CHECK_Y_FIELD"
     CHECK_Z_FIELD = "CHECK_Z_FIELD"

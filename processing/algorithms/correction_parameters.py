@@ -14,6 +14,17 @@ NAMES = ("GEOID_UNDULATION", "REFRACTION_MODEL", "WAVELENGTH", "ZENITH", "DISTOR
          "EARTH_CURVATURE", "METHOD")
 
 
+class CorrectionParameterNames:
+    """The shared parameters' ids as class attributes (a mixin of the algorithms)."""
+    GEOID_UNDULATION = "GEOID_UNDULATION"
+    REFRACTION_MODEL = "REFRACTION_MODEL"
+    WAVELENGTH = "WAVELENGTH"
+    ZENITH = "ZENITH"
+    DISTORTION = "DISTORTION"
+    EARTH_CURVATURE = "EARTH_CURVATURE"
+    METHOD = "METHOD"
+
+
 def add_correction_parameters(alg):
     """Add the shared parameters to ``alg`` (a StereoAlgorithm), in the contract's order."""
     num = QgsProcessingParameterNumber

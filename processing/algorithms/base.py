@@ -191,6 +191,20 @@ class StereoAlgorithm(QgsProcessingAlgorithm):
         naming the parameter when one is wrong."""
         return {}
 
+    def load_camera_file(self, path, name="CAMERAS"):
+        """The CameraSet of the camera file ``path`` given as parameter ``name``;
+        QgsProcessingException naming the parameter (label and id) when there is none
+        or it cannot be read (the message gives the JSON path or XML element)."""
+        from ..core.formats import cameras
+
+        label = f"{self.parameterDefinition(name).description()} ({name})"
+        if not path:
+            raise QgsProcessingException(f"{label}: no file given")
+        try:
+            return cameras.load_cameras(path)
+        except (cameras.CameraFileError, ValueError) as exc:
+            raise QgsProcessingException(f"{label}: {exc}") from None
+
     def write_table(self, parameters, name, context, columns, rows, int_columns=()):
         """Write ``rows`` (dicts keyed by ``columns``) to the table sink ``name`` (no
         geometry; double columns, ``int_columns`` integer; None is NULL).  Returns

@@ -15,7 +15,6 @@ from qgis.core import (Qgis, QgsProcessingException, QgsProcessingOutputNumber,
 
 from ..core.dsm import blocks, cells, run
 from ..core.dsm.resample import RESAMPLINGS
-from ..core.formats import cameras
 from ..core.reporting.dsm_report import dsm_report
 from ..core.reporting.report import run_details
 from . import outputs
@@ -129,12 +128,7 @@ class CorrectDsmAlgorithm(CorrectionParameterNames, StereoAlgorithm):
     def _spec(self, parameters, context):
         p = self._read(parameters, context)
         path = self.parameterAsFile(parameters, self.CAMERAS, context)
-        if not path:
-            raise QgsProcessingException("CAMERAS: no camera metadata file given")
-        try:
-            cam_set = cameras.load_cameras(path)
-        except (cameras.CameraFileError, ValueError) as exc:
-            raise QgsProcessingException(f"CAMERAS: {exc}") from None
+        cam_set = self.load_camera_file(path)
         left, right = self._pair(parameters, context, cam_set, path)
         pl, pr = cam_set.photos[left], cam_set.photos[right]
         spec = cells.CorrectionSpec(pl, pr, cam_set.camera_of(pl), cam_set.camera_of(pr),

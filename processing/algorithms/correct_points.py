@@ -21,7 +21,6 @@ from qgis.core import (Qgis, QgsCoordinateReferenceSystem, QgsProcessing,
 
 from ..core.correction import options as correction_options
 from ..core.correction.points import PointCorrector, PointJob
-from ..core.formats import cameras
 from ..core.geometry import geodesy
 from ..core.physics import refraction
 from ..core.reporting import reasons as reasons_text
@@ -182,12 +181,7 @@ class CorrectPointsAlgorithm(CorrectionParameterNames, StereoAlgorithm):
             raise QgsProcessingException("Stereo points (INPUT): the layer has no CRS; set one "
                                          "(Layer Properties > Source) before correcting")
         path = self.parameterAsFile(parameters, self.CAMERAS, context)
-        if not path:
-            raise QgsProcessingException("Camera file (CAMERAS): no file given")
-        try:
-            cam_set = cameras.load_cameras(path)
-        except (cameras.CameraFileError, ValueError) as exc:
-            raise QgsProcessingException(f"Camera file (CAMERAS): {exc}") from None
+        cam_set = self.load_camera_file(path)
         idx = {name: self._field(parameters, name, context, source.fields())
                for name in FIELD_PARAMETERS}
         self._check_field_groups(idx)

@@ -7,7 +7,6 @@ from qgis.core import (Qgis, QgsProcessing, QgsProcessingException, QgsProcessin
                        QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
                        QgsProcessingParameterNumber, QgsProcessingParameterString)
 
-from ..core.formats import cameras
 from ..core.geometry.zenith import ZENITH_MODES
 from ..core.reporting import profile
 from ..core.reporting.report import run_details
@@ -124,10 +123,7 @@ class RefractionProfileAlgorithm(StereoAlgorithm):
                 f"Wavelength (WAVELENGTH) must be within {lo:g}..{hi:g} nm (Ciddor 1996), "
                 f"got {p['wavelength']:g}")
         if p["cameras"]:
-            try:
-                cset = cameras.load_cameras(p["cameras"])
-            except cameras.CameraFileError as exc:
-                raise QgsProcessingException(f"Camera metadata file (CAMERAS): {exc}") from None
+            cset = self.load_camera_file(p["cameras"])
             names = list(cset.cameras)
             listed = ", ".join(f'"{c}"' for c in names) or "none"
             if p["camera_name"]:

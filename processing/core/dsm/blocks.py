@@ -33,7 +33,7 @@ NO_RESAMPLING = "resampling: no valid cell around the corrected position"
 #: the rows of cells.FIELDS the output DSM needs (di, dj, dh)
 DSM_ROWS = tuple(cells.FIELDS.index(f) for f in cells.DSM_FIELDS)
 #: the rows of the CORRECTIONS bands (d_east, d_north, d_up, miss_after)
-BAND_ROWS = tuple(cells.FIELDS.index(f) for f in ("d_east", "d_north", "d_up", "miss_after"))
+BAND_ROWS = tuple(cells.FIELDS.index(f) for f in cells.BAND_FIELDS)
 
 _local = threading.local()
 

@@ -26,6 +26,8 @@ __all__ = ["FIELDS", "CorrectionSpec", "correct_ecef", "exact_corrections", "ima
 FIELDS = ("di", "dj", "dh", "d_east", "d_north", "d_up", "miss_after")
 #: the fields the output DSM needs (the others only for the CORRECTIONS bands)
 DSM_FIELDS = ("di", "dj", "dh")
+#: the fields of the CORRECTIONS bands, in band order
+BAND_FIELDS = ("d_east", "d_north", "d_up", "miss_after")
 
 NOT_SEEN = "not seen by both photos (outside a photo's format or behind a camera)"
 _MODELS = {}

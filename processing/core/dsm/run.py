@@ -11,7 +11,7 @@ import uuid
 
 import numpy as np
 
-from . import blocks
+from . import blocks, cells
 from .grid import RasterGrid
 from .lattice import CELLS_PER_NODE, build_lattice
 
@@ -21,7 +21,6 @@ __all__ = ["correct_dsm", "write_raster", "CREATION_OPTIONS", "DsmError", "Cance
 #: the same)
 CREATION_OPTIONS = ("TILED=YES", "BLOCKXSIZE=256", "BLOCKYSIZE=256", "COMPRESS=DEFLATE",
                     "PREDICTOR=3", "BIGTIFF=IF_SAFER")
-BAND_NAMES = ("d_east", "d_north", "d_up", "miss_after")
 #: the outputs are flushed every this many blocks (GDAL caches written tiles up to
 #: its cache size, 5 % of the RAM by default)
 FLUSH_BLOCKS = 16
@@ -190,7 +189,7 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         out = _create(output_path, ds, dtype, 1, out_nodata)
         if corrections_path:
             corr = _create(corrections_path, ds, gdal.GDT_Float32, 4, float("nan"),
-                           BAND_NAMES)
+                           cells.BAND_FIELDS)
         np_type = np.float64 if dtype == gdal.GDT_Float64 else np.float32
 
         def write(res):

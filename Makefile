@@ -10,8 +10,8 @@ export QT_QPA_PLATFORM := offscreen
 APT_PACKAGES := qgis python3-qgis qgis-providers gdal-bin python3-gdal \
 	python3-geographiclib python3-numpy python3-pytest python3-pytestqt \
 	python3-hypothesis python3-matplotlib python3-opencv python3-pyflakes \
-	python3-dask python3-distributed chromium xauth
-CHECK := $(PY) -c "import qgis.core, osgeo.osr, geographiclib, numpy, pytest, pytestqt, hypothesis, matplotlib, cv2, pyflakes, distributed" 2>/dev/null \
+	python3-dask python3-distributed python3-numba chromium xauth
+CHECK := $(PY) -c "import qgis.core, osgeo.osr, geographiclib, numpy, pytest, pytestqt, hypothesis, matplotlib, cv2, pyflakes, distributed, numba" 2>/dev/null \
 	&& test -x /usr/bin/qgis_process.bin && test -x /usr/bin/chromium
 
 .PHONY: setup ensure test test-qgis340 apt-packages demo bench help zip release-check deploy undeploy lint clean

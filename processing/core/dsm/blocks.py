@@ -14,12 +14,13 @@ import concurrent.futures
 import math
 import os
 import threading
+import weakref
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import cells, resample
+from . import cells, kernels, resample
 from .lattice import EDGE_MM, IMAGE_FIELDS, difference_m
 
 __all__ = ["BLOCK", "Job", "windows", "compute_block", "run_blocks", "BlockTotals",
@@ -235,6 +236,18 @@ def _spread(v, good, sel):
     return full[sel]
 
 
+def _enu_coefficients(grid, window):
+    """The bilinear coefficients (4, 2, 2) of the ENU metres per cell across a window
+    (m0, m1 − m0, m2 − m0, m3 − m2 − m1 + m0 of the corners' RasterGrid.enu_per_cell)
+    and the mean radii (m) east and north (see :func:`_enu_of_shift`)."""
+    c0, r0, nc, nr = window
+    ci = np.array([c0, c0 + nc - 1, c0, c0 + nc - 1], float)
+    cj = np.array([r0, r0, r0 + nr - 1, r0 + nr - 1], float)
+    m, (r_east, r_north) = grid.enu_per_cell(ci, cj)
+    c = np.stack([m[0], m[1] - m[0], m[2] - m[0], m[3] - m[2] - m[1] + m[0]])
+    return c, (float(r_east.mean()), float(r_north.mean()))
+
+
 def _enu_of_shift(grid, window, gi, gj, h, di, dj, dh):
     """d_east, d_north, d_up (m, ENU at the uncorrected point) of corrections given as
     the shift (di, dj) (cells) and dh (m) at cells (gi, gj) of ``window`` at raster
@@ -243,16 +256,11 @@ def _enu_of_shift(grid, window, gi, gj, h, di, dj, dh):
     factor change by ~1e-6 over a block), scaled to the cell's height; d_up = dh
     less the drop of the ellipsoid under the horizontal shift, |d|²/2R (µm)."""
     c0, r0, nc, nr = window
-    ci = np.array([c0, c0 + nc - 1, c0, c0 + nc - 1], float)
-    cj = np.array([r0, r0, r0 + nr - 1, r0 + nr - 1], float)
-    m, (r_east, r_north) = grid.enu_per_cell(ci, cj)
+    c, (re_, rn_) = _enu_coefficients(grid, window)
     u = (gi - c0) * (1.0 / max(nc - 1, 1))
     v = (gj - r0) * (1.0 / max(nr - 1, 1))
     uv = u * v
-    # bilinear: m0 + (m1 − m0) u + (m2 − m0) v + (m3 − m2 − m1 + m0) uv, per entry
-    c = (m[0], m[1] - m[0], m[2] - m[0], m[3] - m[2] - m[1] + m[0])
     he = h + grid.geoid_undulation_m
-    re_, rn_ = float(r_east.mean()), float(r_north.mean())
 
     def entry(a, b):
         return c[0][a, b] + c[1][a, b] * u + c[2][a, b] * v + c[3][a, b] * uv
@@ -272,6 +280,8 @@ def compute_block(job, window, index=0):
     cells), ``exact`` and ``interpolated`` (cells corrected each way), ``checked_m``
     (largest difference of the block's checked cells), sums for the statistics and
     ``overview`` (every overview_step-th cell: global row, col, d_east, d_north, d_up)."""
+    if kernels.enabled():
+        return _compute_block_compiled(job, window, index)
     c0, r0, nc, nr = window
     grid = job.grid
     h = job.halo
@@ -342,6 +352,159 @@ def compute_block(job, window, index=0):
         "max_d_up": float(np.abs(du).max()) if du.size else 0.0,
         "max_d_h": float(horiz.max()) if horiz.size else 0.0,
         "overview": np.stack([gr[sel], gc[sel]] + [_spread(v, good, sel) for v in (de, dn, du)]),
+    }
+
+
+_KERNEL_ARGS = weakref.WeakKeyDictionary()
+_KERNEL_LOCK = threading.Lock()
+
+
+def _kernel_lattice(job):
+    """The lattice's arrays as kernels.lattice_window takes them (made once per
+    process and lattice)."""
+    lat = job.lattice
+    with _KERNEL_LOCK:
+        args = _KERNEL_ARGS.get(lat)
+        if args is None:
+            nodes = (lat.i_nodes, lat.j_nodes, lat.h_nodes)
+            geo = np.array([(n[0], (n.size - 1) / (n[-1] - n[0])) for n in nodes])
+            lows = np.array([n[0] for n in nodes])
+            highs = np.array([n[-1] for n in nodes])
+            nint = np.array([n.size - 1 for n in nodes], np.int64)
+            orders = np.array(lat.orders, np.int64)
+            no_box = np.zeros((1, 1, 1), bool)
+            inside = lat.inside_box if lat.inside_box is not None else no_box
+            off = lat.off if lat.off is not None else (np.zeros((1, 1, 1), np.int8),) * 2
+            shift = lat.shift if lat.shift is not None else np.zeros((1, 1))
+            cams = (job.spec.camera_left, job.spec.camera_right)
+            half = np.array([0.5 * c.format_mm[a] for c in cams for a in (0, 1)], float)
+            args = _KERNEL_ARGS[lat] = dict(
+                values=np.ascontiguousarray(lat.values, float), geo=geo, lows=lows,
+                highs=highs, nint=nint, orders=orders,
+                exact_box=np.ascontiguousarray(lat.exact_box),
+                inside_box=np.ascontiguousarray(inside), has_inside=lat.inside_box is not None,
+                off_i=np.ascontiguousarray(off[0]), off_j=np.ascontiguousarray(off[1]),
+                has_off=lat.off is not None, shift=np.ascontiguousarray(shift, float),
+                has_shift=lat.shift is not None, half_mm=half)
+    return args
+
+
+def _lattice_points(job, gi, gj, h, fields):
+    """kernels.lattice_points of the job's lattice: (len(fields), N)."""
+    a = _kernel_lattice(job)
+    out = np.full((len(fields), gi.size), np.nan)
+    kernels.lattice_points(np.ascontiguousarray(gi, float), np.ascontiguousarray(gj, float),
+                           np.ascontiguousarray(h, float), a["values"],
+                           np.asarray(fields, np.int64), a["geo"], a["lows"], a["highs"],
+                           a["nint"], a["orders"], a["off_i"], a["off_j"], a["has_off"],
+                           a["shift"], a["has_shift"], out)
+    return out
+
+
+def _compute_block_compiled(job, window, index):
+    """:func:`compute_block` through the compiled loops (kernels.py): the same steps on
+    dense planes of the halo window instead of lists of cells."""
+    c0, r0, nc, nr = window
+    grid = job.grid
+    h = job.halo
+    ec0, er0 = max(0, c0 - h), max(0, r0 - h)
+    ec1, er1 = min(grid.width, c0 + nc + h), min(grid.height, r0 + nr + h)
+    data, valid = read_window(job, ec0, er0, ec1 - ec0, er1 - er0)
+    shape = data.shape
+    wc0, wr0 = c0 - ec0, r0 - er0
+    inner = np.zeros(shape, bool)
+    inner[wr0:wr0 + nr, wc0:wc0 + nc] = True
+    nf = len(cells.FIELDS)
+    rows = list(DSM_ROWS) + (list(BAND_ROWS) if job.bands else [])
+    planes = np.full((1 + len(rows),) + shape, np.nan)
+    state = np.where(valid, kernels.EXACT, kernels.INVALID).astype(np.int8)
+    reasons = Counter()
+    checked = 0.0
+    if job.accuracy_m > 0:
+        a = _kernel_lattice(job)
+        kernels.lattice_window(
+            data, ec0, er0, a["values"], np.array(rows, np.int64),
+            np.arange(nf, nf + len(IMAGE_FIELDS), dtype=np.int64), a["geo"], a["lows"],
+            a["highs"], a["nint"], a["orders"], a["exact_box"], a["inside_box"],
+            a["has_inside"], a["off_i"], a["off_j"], a["has_off"], a["shift"],
+            a["has_shift"], a["half_mm"], EDGE_MM, planes[1:], state)
+        # the bound on real cells: a sample of the block's interpolated cells
+        pool = np.flatnonzero((state == kernels.INTERPOLATED) & inner)
+        if pool.size:
+            rng = np.random.default_rng(index)
+            pick = rng.choice(pool, min(CHECK_CELLS, pool.size), replace=False)
+            pj, pi = np.divmod(pick, shape[1])
+            gi, gj, hp = pi + float(ec0), pj + float(er0), data.reshape(-1)[pick]
+            okc, _, ex = cells.exact_corrections(job.spec, grid, gi, gj, hp)
+            mine = np.full((nf, pick.size), np.nan)     # (miss_after is not compared)
+            mine[:nf - 1] = _lattice_points(job, gi, gj, hp, range(nf - 1))
+            diff = difference_m(mine, ex, grid.metres_per_cell())
+            checked = float(diff[okc].max()) if np.any(okc) else 0.0
+            if checked > job.accuracy_m or not okc.all():
+                state[valid] = kernels.EXACT           # the block is corrected exactly
+                planes[1:] = np.nan
+                checked = 0.0
+    flat_state = state.reshape(-1)
+    n_interp = int(np.count_nonzero(flat_state == kernels.INTERPOLATED))
+    n_unseen = int(np.count_nonzero((state == kernels.UNSEEN) & inner))
+    if n_unseen:
+        reasons[NOT_SEEN.split(" (")[0]] += n_unseen
+    corrected = state == kernels.INTERPOLATED
+    rest = np.flatnonzero(flat_state == kernels.EXACT)
+    n_exact = 0
+    if rest.size:
+        rj, ri = np.divmod(rest, shape[1])
+        oke, why, ex = cells.exact_corrections(job.spec, grid, ri + float(ec0),
+                                               rj + float(er0), data.reshape(-1)[rest])
+        planes[1:].reshape(len(rows), -1)[:, rest] = ex[rows]
+        corrected.reshape(-1)[rest] = oke
+        n_exact = int(np.count_nonzero(oke))
+        for text in why[~oke & inner.reshape(-1)[rest]]:
+            reasons[str(text).split(" (")[0]] += 1
+    planes[0] = np.where(corrected, data, np.nan)
+    planes[1:, ~corrected] = np.nan
+    enu, radii = _enu_coefficients(grid, window)
+    dsm = np.full((nr, nc), np.nan)
+    nb = len(rows) - 3
+    bands = np.full((nb, nr, nc), np.nan)
+    de, dn, du = (np.full((nr, nc), np.nan) for _ in range(3))
+    extent = np.empty(4)
+    iterations, failed = kernels.resample_window(
+        planes, corrected, resample.quads(corrected), wc0, wr0, nc, nr,
+        job.resampling == "nearest", resample.TOLERANCE_CELLS, resample.MAX_ITERATIONS,
+        enu, np.array(radii), grid.geoid_undulation_m, dsm, bands, de, dn, du, extent)
+    # the stencils must stay inside the window wherever it is not the raster's edge
+    if (extent[0] < 1.0 and ec0 > 0 or extent[1] < 1.0 and er0 > 0
+            or extent[2] > shape[1] - 2.0 and ec1 < grid.width
+            or extent[3] > shape[0] - 2.0 and er1 < grid.height):
+        raise RuntimeError(f"block {window}: the horizontal correction exceeds the halo "
+                           f"of {h} cells")
+    if failed:
+        reasons[NO_RESAMPLING] += int(failed)
+    good = np.isfinite(dsm)
+    n_good = int(np.count_nonzero(good))
+    n_valid = int(np.count_nonzero(valid[wr0:wr0 + nr, wc0:wc0 + nc]))
+    with np.errstate(invalid="ignore"):
+        du_good = du[good]
+        horiz = np.hypot(de[good], dn[good])
+    step = job.overview_step
+    orow = np.flatnonzero((np.arange(nr) + r0) % step == 0)
+    ocol = np.flatnonzero((np.arange(nc) + c0) % step == 0)
+    sub = good[np.ix_(orow, ocol)]
+    sr, sc = np.nonzero(sub)
+    gr, gc = orow[sr], ocol[sc]
+    return {
+        "window": window, "index": index, "dsm": dsm,
+        "bands": bands.astype(np.float32) if job.bands else None,
+        "valid": n_valid, "nodata": nr * nc - n_valid, "corrected": n_good,
+        "rejected": n_valid - n_good, "reasons": reasons,
+        "exact": n_exact, "interpolated": n_interp, "checked_m": checked,
+        "iterations": int(iterations),
+        "sum_d_up2": math.fsum((du_good * du_good).tolist()),
+        "max_d_up": float(np.abs(du_good).max()) if du_good.size else 0.0,
+        "max_d_h": float(horiz.max()) if horiz.size else 0.0,
+        "overview": np.stack([(gr + r0).astype(float), (gc + c0).astype(float),
+                              de[gr, gc], dn[gr, gc], du[gr, gc]]),
     }
 
 

@@ -1,0 +1,505 @@
+"""Compiled per-cell loops of the DSM correction (numba), for when numba is importable.
+
+The numpy code of lattice.py (Window.interpolate) and resample.py (inverse_map,
+sample) is the reference; these loops compute the same formulas cell by cell in
+one pass (no index arrays, no temporaries), in the same order of operations where
+that was cheap to keep (Lagrange weights, the stencil sums), so the two agree to
+the last bits or nearly (tests/test_dsm_kernels.py pins them together at 1e-9 m).
+
+- :func:`lattice_window`: the lattice interpolation of a window's cells (method.md
+  §9), with each cell's state: nodata, interpolated, to be corrected exactly (its
+  box is exact, it lies outside the lattice, or its image point is too close to a
+  format edge to tell) or not seen by both photos.
+- :func:`lattice_points`: the same interpolation at scattered points (the checks).
+- :func:`resample_window`: the fixed-point inverse mapping and the sampling of the
+  corrected surface at the uncorrected positions (resample.py), and the
+  correction in ENU at each output cell (blocks._enu_of_shift).
+
+numba is optional: without it (or with STEREO_REFRACTION_NUMBA=0 in the
+environment) the numpy code runs, with the same results and several times slower.
+The loops release the GIL (``nogil``), so the block runner's threads run them in
+parallel; they are compiled once and cached beside this file (``cache``).
+"""
+import math
+import os
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:            # optional: the numpy code serves
+    numba = None
+
+__all__ = ["enabled", "lattice_window", "lattice_points", "resample_window",
+           "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
+
+#: the cell states of lattice_window
+INVALID, INTERPOLATED, EXACT, UNSEEN = 0, 1, 2, 3
+
+
+def enabled():
+    """True when the compiled loops are used (numba importable and not disabled by
+    STEREO_REFRACTION_NUMBA=0)."""
+    return numba is not None and os.environ.get("STEREO_REFRACTION_NUMBA", "1") != "0"
+
+
+if numba is not None:
+    _jit = numba.njit(cache=True, nogil=True)
+    #: the helpers of the loops, inlined into them (a call that passes arrays
+    #: costs reference counting per call, more than the helper's work)
+    _inline = numba.njit(inline="always", nogil=True)
+else:                          # the functions stay importable (and uncalled)
+    def _jit(f):
+        return f
+
+    _inline = _jit
+
+
+@_jit
+def _weights(t, m, w):
+    """m-point Lagrange weights on unit nodes 0..m−1 at t into w (lattice._lagrange;
+    for m = 2 its products (t − 1)/(0 − 1) and t/1, which are 1 − t and t exactly)."""
+    if m == 2:
+        w[0] = 1.0 - t
+        w[1] = t
+        return
+    for a in range(m):
+        v = 1.0
+        for b in range(m):
+            if a != b:
+                v *= (t - b) / (a - b)
+        w[a] = v
+
+
+@_jit
+def _locate(x, x0, scale, n):
+    """Box (0..n−1) and position t (in intervals) of x on regular nodes (lattice._locate)."""
+    t = (x - x0) * scale
+    k = int(math.floor(t))
+    if k < 0:
+        k = 0
+    elif k > n - 1:
+        k = n - 1
+    return k, t
+
+
+@_jit
+def _start(k, m, n_nodes, off):
+    """First node of a stencil (Lattice.stencil_start)."""
+    s = k - off
+    if s < 0:
+        s = 0
+    if s > n_nodes - m:
+        s = n_nodes - m
+    return s
+
+
+@_jit
+def _axis_tables(x, x0, scale, n_nodes, m, n_off):
+    """Per position x (n,) and stencil offset (0 … n_off − 1; the centred one is
+    (m − 1)//2): its box, the stencil's first node and its Lagrange weights
+    (Lattice._axis), so that a window computes them once per row and column."""
+    box = np.empty(x.size, np.int64)
+    first = np.empty((n_off, x.size), np.int64)
+    w = np.empty((n_off, x.size, m))
+    for n in range(x.size):
+        k, t = _locate(x[n], x0, scale, n_nodes - 1)
+        box[n] = k
+        for o in range(n_off):
+            k0 = _start(k, m, n_nodes, o)
+            first[o, n] = k0
+            _weights(t - k0, m, w[o, n])
+    return box, first, w
+
+
+@_jit
+def _interp(flat, fields, out, col, a0, w_a, oi, ic, b0, w_b, oj, jr, k0, wk, mi, mj, mh,
+            ny, nx, acc):
+    """Interpolate ``fields`` of the node values ``flat`` (fields, nz·ny·nx) with the
+    stencils along i (first node a0, weights w_a[oi, ic]), along j (b0, w_b[oj,
+    jr]) and along s (k0, wk) into out[:, col], per field in Window.interpolate's
+    order of sums (the fields interleaved: their sums are independent, the
+    processor overlaps them); ``acc``: scratch (≥ len(fields)).  No array views
+    here: each would cost reference counting per cell."""
+    nf = fields.size
+    for f in range(nf):
+        acc[f] = 0.0
+    for q in range(mh):
+        for r in range(mj):
+            base = ((k0 + q) * ny + b0 + r) * nx + a0
+            w = wk[q] * w_b[oj, jr, r]
+            if mi == 4:
+                w0, w1, w2, w3 = w_a[oi, ic, 0], w_a[oi, ic, 1], w_a[oi, ic, 2], w_a[oi, ic, 3]
+                for f in range(nf):
+                    g = fields[f]
+                    row = flat[g, base] * w0
+                    row += flat[g, base + 1] * w1
+                    row += flat[g, base + 2] * w2
+                    row += flat[g, base + 3] * w3
+                    acc[f] += row * w
+            else:
+                for f in range(nf):
+                    g = fields[f]
+                    row = flat[g, base] * w_a[oi, ic, 0]
+                    for c in range(1, mi):
+                        row += flat[g, base + c] * w_a[oi, ic, c]
+                    acc[f] += row * w
+    for f in range(nf):
+        out[f, col] = acc[f]
+
+
+@_jit
+def _shift_at(shift, a0, wa, b0, wb, mi, mj):
+    """shift(i, j) (lattice.Window: along i, then along j, centred stencils)."""
+    plane = 0.0
+    for r in range(mj):
+        row = shift[b0 + r, a0] * wa[0]
+        for c in range(1, mi):
+            row += shift[b0 + r, a0 + c] * wa[c]
+        plane += wb[r] * row
+    return plane
+
+
+@_inline
+def _format_state(img, half_mm, edge_mm):
+    """INTERPOLATED when the image points img[:, 0] (x1, y1, x2, y2, mm) are surely
+    inside both formats, UNSEEN when surely outside one, else EXACT
+    (blocks._format_test)."""
+    sure_in = True
+    sure_out = False
+    for p in range(2):
+        ax, ay = abs(img[2 * p, 0]), abs(img[2 * p + 1, 0])
+        hw, hh = half_mm[2 * p], half_mm[2 * p + 1]
+        sure_in = sure_in and ax <= hw - edge_mm and ay <= hh - edge_mm
+        sure_out = sure_out or ax > hw + edge_mm or ay > hh + edge_mm
+    if sure_in:
+        return INTERPOLATED
+    return UNSEEN if sure_out else EXACT
+
+
+@_jit
+def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, nint, orders,
+                   exact_box, inside_box, has_inside, off_i, off_j, has_off, shift,
+                   has_shift, half_mm, edge_mm, out, state):
+    """The lattice at the cells of a window: h (rows, cols) heights (NaN: nodata),
+    cell (0, 0) at global (c0, r0); ``geo`` (3, 2): per axis i, j, s the first
+    node and intervals per unit; ``lows``/``highs`` (3,): the first and last
+    nodes; ``nint`` (3,): intervals; ``orders`` (3,); ``half_mm`` (4,): half
+    format (x, y) of the left then the right camera.  Fills out (len(fields), rows,
+    cols) at the interpolated cells and state (rows, cols) with INVALID,
+    INTERPOLATED, EXACT or UNSEEN."""
+    rows, cols = h.shape
+    mi, mj, mh = orders[0], orders[1], orders[2]
+    ni_off, nj_off = max(mi - 1, 1), max(mj - 1, 1)
+    ci, cj = (mi - 1) // 2, (mj - 1) // 2
+    gis = np.arange(cols) + float(c0)
+    gjs = np.arange(rows) + float(r0)
+    box_a, first_a, w_a = _axis_tables(gis, geo[0, 0], geo[0, 1], nint[0] + 1, mi, ni_off)
+    box_b, first_b, w_b = _axis_tables(gjs, geo[1, 0], geo[1, 1], nint[1] + 1, mj, nj_off)
+    wk = np.empty(mh)
+    img = np.empty((4, 1))
+    flat = out.reshape(out.shape[0], rows * cols)
+    ny, nx = values.shape[2], values.shape[3]
+    vflat = values.reshape(values.shape[0], values.shape[1] * ny * nx)
+    acc = np.empty(max(fields.size, image_fields.size, 1))
+    # shift along i per node row and column (Window: _along_i, then along j)
+    shw = np.zeros((ny if has_shift else 1, cols))
+    if has_shift:
+        for brow in range(ny):
+            for ic in range(cols):
+                a0 = first_a[ci, ic]
+                row = shift[brow, a0] * w_a[ci, ic, 0]
+                for c in range(1, mi):
+                    row += shift[brow, a0 + c] * w_a[ci, ic, c]
+                shw[brow, ic] = row
+    for jr in range(rows):
+        gj = gjs[jr]
+        b = box_b[jr]
+        in_j = gj >= lows[1] and gj <= highs[1]
+        for ic in range(cols):
+            hv = h[jr, ic]
+            if not np.isfinite(hv):
+                state[jr, ic] = INVALID
+                continue
+            gi = gis[ic]
+            s = hv
+            if has_shift:
+                b0 = first_b[cj, jr]
+                plane = 0.0
+                for r in range(mj):
+                    plane += w_b[cj, jr, r] * shw[b0 + r, ic]
+                s = hv + plane
+            a = box_a[ic]
+            k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
+            inside = (s >= lows[2] and s <= highs[2] and gi >= lows[0] and gi <= highs[0]
+                      and in_j)
+            if not inside or exact_box[k, b, a]:
+                state[jr, ic] = EXACT
+                continue
+            oi = np.int64(off_i[k, b, a]) if has_off else ci
+            oj = np.int64(off_j[k, b, a]) if has_off else cj
+            k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
+            _weights(tk - k0, mh, wk)
+            if not (has_inside and inside_box[k, b, a]):
+                _interp(vflat, image_fields, img, 0, first_a[oi, ic], w_a, oi, ic,
+                        first_b[oj, jr], w_b, oj, jr, k0, wk, mi, mj, mh, ny, nx, acc)
+                st = _format_state(img, half_mm, edge_mm)
+                if st != INTERPOLATED:
+                    state[jr, ic] = st
+                    continue
+            state[jr, ic] = INTERPOLATED
+            _interp(vflat, fields, flat, jr * cols + ic, first_a[oi, ic], w_a, oi, ic,
+                    first_b[oj, jr], w_b, oj, jr, k0, wk, mi, mj, mh, ny, nx, acc)
+
+
+@_jit
+def lattice_points(gi, gj, h, values, fields, geo, lows, highs, nint, orders, off_i,
+                   off_j, has_off, shift, has_shift, out):
+    """The lattice's interpolation at points (gi, gj, h) (N,) into out (len(fields),
+    N); NaN where a stencil node is NaN (as Lattice.interpolate)."""
+    mi, mj, mh = orders[0], orders[1], orders[2]
+    ni_off, nj_off = max(mi - 1, 1), max(mj - 1, 1)
+    ci, cj = (mi - 1) // 2, (mj - 1) // 2
+    wk = np.empty(mh)
+    ny, nx = values.shape[2], values.shape[3]
+    vflat = values.reshape(values.shape[0], values.shape[1] * ny * nx)
+    acc = np.empty(max(fields.size, 1))
+    for n in range(gi.size):
+        box_a, first_a, w_a = _axis_tables(gi[n:n + 1], geo[0, 0], geo[0, 1], nint[0] + 1,
+                                           mi, ni_off)
+        box_b, first_b, w_b = _axis_tables(gj[n:n + 1], geo[1, 0], geo[1, 1], nint[1] + 1,
+                                           mj, nj_off)
+        s = h[n]
+        if has_shift:
+            s = h[n] + _shift_at(shift, first_a[ci, 0], w_a[ci, 0], first_b[cj, 0],
+                                 w_b[cj, 0], mi, mj)
+        a, b = box_a[0], box_b[0]
+        k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
+        oi = np.int64(off_i[k, b, a]) if has_off else ci
+        oj = np.int64(off_j[k, b, a]) if has_off else cj
+        k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
+        _weights(tk - k0, mh, wk)
+        _interp(vflat, fields, out, n, first_a[oi, 0], w_a, oi, 0, first_b[oj, 0],
+                w_b, oj, 0, k0, wk, mi, mj, mh, ny, nx, acc)
+
+
+# ---- resampling (resample.py) ------------------------------------------------
+
+@_jit
+def _rint(x):
+    """Round half to even (np.rint)."""
+    f = math.floor(x)
+    d = x - f
+    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
+        f += 1.0
+    return int(f)
+
+
+@_jit
+def _taylor(fields, nfield, valid, pi, pj, out):
+    """resample._taylor at one point: fields[:nfield] into out; returns ok."""
+    rows, cols = valid.shape
+    ni = _rint(pi)
+    nj = _rint(pj)
+    ok = ni >= 0 and ni < cols and nj >= 0 and nj < rows
+    ni = min(max(ni, 0), cols - 1)
+    nj = min(max(nj, 0), rows - 1)
+    ok = ok and valid[nj, ni]
+    oi = pi - ni
+    oj = pj - nj
+    lo_i, hi_i = ni - 1, ni + 1
+    lo_j, hi_j = nj - 1, nj + 1
+    vli = lo_i >= 0 and valid[nj, max(lo_i, 0)]
+    vhi = hi_i < cols and valid[nj, min(hi_i, cols - 1)]
+    vlj = lo_j >= 0 and valid[max(lo_j, 0), ni]
+    vhj = hi_j < rows and valid[min(hi_j, rows - 1), ni]
+    li, hi, lj, hj = max(lo_i, 0), min(hi_i, cols - 1), max(lo_j, 0), min(hi_j, rows - 1)
+    for f in range(nfield):
+        fn = fields[f, nj, ni]
+        v = fn
+        if vli and vhi:
+            g = 0.5 * (fields[f, nj, hi] - fields[f, nj, li])
+        elif vhi:
+            g = fields[f, nj, hi] - fn
+        elif vli:
+            g = fn - fields[f, nj, li]
+        else:
+            g = 0.0
+        v += g * oi
+        if vlj and vhj:
+            g = 0.5 * (fields[f, hj, ni] - fields[f, lj, ni])
+        elif vhj:
+            g = fields[f, hj, ni] - fn
+        elif vlj:
+            g = fn - fields[f, lj, ni]
+        else:
+            g = 0.0
+        v += g * oj
+        out[f] = v
+    return ok
+
+
+@_jit
+def _sample(fields, first, nfield, valid, quad, pi, pj, nearest, out):
+    """resample.sample at one point: fields[first:first + nfield] into out[:nfield];
+    returns ok."""
+    rows, cols = valid.shape
+    if nearest:
+        ni = _rint(pi)
+        nj = _rint(pj)
+        ok = ni >= 0 and ni < cols and nj >= 0 and nj < rows
+        ni = min(max(ni, 0), cols - 1)
+        nj = min(max(nj, 0), rows - 1)
+        for f in range(nfield):
+            out[f] = fields[first + f, nj, ni]
+        return ok and valid[nj, ni]
+    i0 = int(math.floor(pi))
+    j0 = int(math.floor(pj))
+    inside = i0 >= 0 and i0 < cols - 1 and j0 >= 0 and j0 < rows - 1
+    i0c = min(max(i0, 0), max(cols - 2, 0))
+    j0c = min(max(j0, 0), max(rows - 2, 0))
+    if inside and quad[j0c, i0c]:
+        fi = pi - i0c
+        fj = pj - j0c
+        for f in range(nfield):
+            g = fields[first + f]
+            f00, f01 = g[j0c, i0c], g[j0c, i0c + 1]
+            f10, f11 = g[j0c + 1, i0c], g[j0c + 1, i0c + 1]
+            top = f00 + (f01 - f00) * fi
+            bot = f10 + (f11 - f10) * fi
+            out[f] = top + (bot - top) * fj
+        return True
+    return _taylor(fields[first:], nfield, valid, pi, pj, out)
+
+
+@_inline
+def _corner(quad, cols, rows, pi, pj):
+    """Flat index of the bilinear stencil's first corner of p, −1 when p has no full
+    stencil (resample.sample: outside, or next to an invalid cell)."""
+    i0 = int(math.floor(pi))
+    j0 = int(math.floor(pj))
+    if i0 >= 0 and i0 < cols - 1 and j0 >= 0 and j0 < rows - 1 and quad[j0 * cols + i0]:
+        return j0 * cols + i0
+    return -1
+
+
+@_jit
+def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, max_iter,
+                    enu, radii, geoid_m, dsm, bands, de, dn, du, extent):
+    """The output cells of a window (resample.inverse_map, resample.sample,
+    blocks._enu_of_shift).  ``fields`` (nf, rows, cols): height, di, dj, dh, then
+    the CORRECTIONS fields, on the ``valid`` (corrected) cells of the halo window;
+    the output window is rows wr0 … wr0 + nr − 1, columns wc0 … wc0 + nc − 1;
+    ``enu`` (4, 2, 2): the bilinear coefficients of the ENU metres per cell, ``radii``
+    (2,) the mean radii (m) east and north.  Fills dsm (nr, nc) (NaN where not
+    corrected), bands (nf − 4, nr, nc), de, dn, du (nr, nc) and extent (4,): the
+    smallest and largest p (i, j) that converged.  Returns (the largest number of
+    iterations, cells without a resampled value)."""
+    nf, rows, cols = fields.shape
+    nb = nf - 4
+    ff = fields.reshape(nf, rows * cols)
+    qf = quad.reshape(rows * cols)
+    vals = np.empty(max(nf, 2))
+    d = np.empty(2)
+    it_max = 1
+    failed = 0
+    inv_u = 1.0 / max(nc - 1, 1)
+    inv_v = 1.0 / max(nr - 1, 1)
+    extent[0] = np.inf
+    extent[1] = np.inf
+    extent[2] = -np.inf
+    extent[3] = -np.inf
+    for oj in range(nr):
+        for oi in range(nc):
+            qj = oj + wr0
+            qi = oi + wc0
+            if not valid[qj, qi]:
+                continue
+            # the fixed point p = q − dH(p), p₀ = q (a cell centre: dH exactly)
+            pi = float(qi)
+            pj = float(qj)
+            ok = True
+            it = 0
+            d0 = ff[1, qj * cols + qi]
+            d1 = ff[2, qj * cols + qi]
+            good = True
+            while True:
+                it += 1
+                ni = qi - d0
+                nj = qj - d1
+                step = max(abs(ni - pi), abs(nj - pj))
+                if not good or not np.isfinite(step):
+                    ok = False
+                    break
+                pi = ni
+                pj = nj
+                if step < tolerance:
+                    break
+                if it >= max_iter:
+                    ok = False
+                    break
+                c = _corner(qf, cols, rows, pi, pj)
+                if c >= 0:
+                    fi = pi - c % cols
+                    fj = pj - c // cols
+                    for f in range(2):
+                        g = ff[1 + f]
+                        top = g[c] + (g[c + 1] - g[c]) * fi
+                        bot = g[c + cols] + (g[c + cols + 1] - g[c + cols]) * fi
+                        d[f] = top + (bot - top) * fj
+                    good = True
+                else:
+                    good = _taylor(fields[1:3], 2, valid, pi, pj, d)
+                d0 = d[0]
+                d1 = d[1]
+            if it > it_max:
+                it_max = it
+            if ok:
+                if pi < extent[0]:
+                    extent[0] = pi
+                if pj < extent[1]:
+                    extent[1] = pj
+                if pi > extent[2]:
+                    extent[2] = pi
+                if pj > extent[3]:
+                    extent[3] = pj
+                c = -1 if nearest else _corner(qf, cols, rows, pi, pj)
+                if c >= 0:
+                    fi = pi - c % cols
+                    fj = pj - c // cols
+                    for f in range(nf):
+                        if f == 1 or f == 2:
+                            continue
+                        g = ff[f]
+                        top = g[c] + (g[c + 1] - g[c]) * fi
+                        bot = g[c + cols] + (g[c + cols + 1] - g[c + cols]) * fi
+                        vals[f] = top + (bot - top) * fj
+                    ok = True
+                else:
+                    ok = _sample(fields, 0, nf, valid, quad, pi, pj, nearest, vals)
+                hp = vals[0]
+                dhp = vals[3]
+                ok = ok and np.isfinite(hp) and np.isfinite(dhp)
+            if not ok:
+                failed += 1
+                continue
+            dsm[oj, oi] = hp + dhp
+            for f in range(nb):
+                bands[f, oj, oi] = vals[4 + f]
+            # ENU of the shift q − p and dh (blocks._enu_of_shift)
+            u = oi * inv_u
+            v = oj * inv_v
+            uv = u * v
+            e00 = enu[0, 0, 0] + enu[1, 0, 0] * u + enu[2, 0, 0] * v + enu[3, 0, 0] * uv
+            e01 = enu[0, 0, 1] + enu[1, 0, 1] * u + enu[2, 0, 1] * v + enu[3, 0, 1] * uv
+            e10 = enu[0, 1, 0] + enu[1, 1, 0] * u + enu[2, 1, 0] * v + enu[3, 1, 0] * uv
+            e11 = enu[0, 1, 1] + enu[1, 1, 1] * u + enu[2, 1, 1] * v + enu[3, 1, 1] * uv
+            di = qi - pi
+            dj = qj - pj
+            he = hp + geoid_m
+            a = (e00 * di + e01 * dj) * (1.0 + he / radii[0])
+            b = (e10 * di + e11 * dj) * (1.0 + he / radii[1])
+            de[oj, oi] = a
+            dn[oj, oi] = b
+            du[oj, oi] = dhp - 0.5 * (a * a / (radii[0] + he) + b * b / (radii[1] + he))
+    return it_max, failed

@@ -1,0 +1,217 @@
+"""The compiled loops of the DSM correction (core/dsm/kernels.py) against the numpy
+code they replace (lattice.Window / Lattice.interpolate, resample.inverse_map and
+sample, blocks._enu_of_shift), which stays the reference and runs without numba.
+
+The numpy code is itself checked against independent truth (tests/test_dsm.py);
+here the two paths must give the same rasters and results: to 1e-9 m (they keep the
+same order of operations, and agree to the last bit on these cases so far), the
+same counts, on cells next to nodata (the Taylor fallback), outside the photos,
+at the raster's edges, with either resampling, with and without the CORRECTIONS
+bands, on projected and geographic grids.
+"""
+import numpy as np
+import pytest
+from osgeo import gdal, osr
+
+from stereo_refraction.processing.core.dsm import blocks, cells, kernels, lattice, resample, run
+from stereo_refraction.processing.core.dsm.grid import RasterGrid
+from stereo_refraction.processing.core.geometry import geodesy
+from stereo_refraction.processing.core.simulation import simulate
+
+LON0, LAT0 = 13.4, 52.5
+NODATA = -9999.0
+
+
+@pytest.fixture(scope="module")
+def spec():
+    res = simulate.simulate_pair("metric_camera", grid=3, center_lon=LON0, center_lat=LAT0,
+                                 tilt_deg=0.5)
+    cam = res["camera"]
+    return cells.CorrectionSpec(res["photos"]["L"], res["photos"]["R"], cam, cam)
+
+
+def test_numba_is_there():
+    """make setup installs numba (python3-numba): without it correctdsm runs the numpy
+    code, several times slower, and this suite would not test the compiled loops."""
+    assert kernels.numba is not None, "numba is missing: run make setup (python3-numba)"
+    assert kernels.enabled()
+
+
+def _dsm(path, w, h, cell_m, geographic, dtype, nodata, holes=True):
+    """A DSM over the stereo model and beyond it (cells outside the photos), sloped
+    and curved, with nodata holes inside and on the edges."""
+    if geographic:
+        crs = "EPSG:4326"
+        dlat = cell_m / 111000.0
+        dlon = dlat / np.cos(np.radians(LAT0))
+        gt = (LON0 - w / 2 * dlon, dlon, 0.0, LAT0 + h / 2 * dlat, 0.0, -dlat)
+    else:
+        crs = "EPSG:32633"
+        x0, y0, _ = geodesy.CrsTransform(crs).from_geodetic(LON0, LAT0, 0.0)
+        gt = (float(x0) - w / 2 * cell_m, cell_m, 0.0, float(y0) + h / 2 * cell_m, 0.0, -cell_m)
+    jj, ii = np.mgrid[0:h, 0:w]
+    a = 1200.0 + 800.0 * np.sin(ii / 17.0) * np.cos(jj / 23.0) + 3.0 * ii
+    if holes:
+        a[50:55, 60:70] = np.nan
+        a[20, 30] = np.nan
+        a[0, :9] = np.nan
+        a[:, -1] = np.nan
+    ds = gdal.GetDriverByName("GTiff").Create(str(path), w, h, 1, dtype)
+    ds.SetGeoTransform(gt)
+    srs = osr.SpatialReference()
+    srs.SetFromUserInput(crs)
+    ds.SetProjection(srs.ExportToWkt())
+    band = ds.GetRasterBand(1)
+    if nodata is not None:
+        band.SetNoDataValue(nodata)
+    band.WriteArray(np.where(np.isnan(a), NODATA if nodata is not None else np.nan, a))
+    ds = None
+    return str(path)
+
+
+def _read(path):
+    ds = gdal.Open(str(path))
+    out = []
+    for b in range(ds.RasterCount):
+        band = ds.GetRasterBand(b + 1)
+        a = band.ReadAsArray().astype(float)
+        nd = band.GetNoDataValue()
+        if nd is not None and not np.isnan(nd):
+            a[a == nd] = np.nan
+        out.append(a)
+    return np.stack(out)
+
+
+# name: (width, height, cell m, geographic, dtype, nodata, accuracy m, resampling, bands)
+CASES = {
+    "utm float32 lattice": (330, 270, 350.0, False, gdal.GDT_Float32, NODATA, 1e-4, "bilinear", False),
+    "utm float64 bands": (300, 280, 400.0, False, gdal.GDT_Float64, NODATA, 1e-4, "bilinear", True),
+    "geographic lattice": (300, 260, 400.0, True, gdal.GDT_Float32, NODATA, 1e-4, "bilinear", True),
+    "nearest": (330, 270, 350.0, False, gdal.GDT_Float32, NODATA, 1e-4, "nearest", True),
+    "every cell exact": (300, 140, 800.0, False, gdal.GDT_Float64, NODATA, 0.0, "bilinear", True),
+    "no nodata value": (330, 270, 350.0, False, gdal.GDT_Float32, None, 1e-4, "bilinear", False),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
+    w, h, cell, geo, dtype, nodata, acc, resampling, bands = CASES[name]
+    src = _dsm(tmp_path / "in.tif", w, h, cell, geo, dtype, nodata)
+    got = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv("STEREO_REFRACTION_NUMBA", flag)
+        assert kernels.enabled() == (flag == "1")
+        out = tmp_path / f"out{flag}.tif"
+        corr = tmp_path / f"corr{flag}.tif" if bands else None
+        res = run.correct_dsm(src, out, spec, accuracy_m=acc, resampling=resampling,
+                              corrections_path=corr, mode="serial",
+                              cells_per_node=0.2)     # the lattice, on this small raster
+        got[flag] = (_read(out), _read(corr) if bands else None, res)
+    (a, ab, ra), (b, bb, rb) = got["1"], got["0"]
+    assert ra["blocks"] > 1                       # block edges and halos are crossed
+    assert ra["CELLS_REJECTED"] > 0 and ra["CELLS_NODATA"] > 0
+    if acc > 0:
+        assert ra["cells_interpolated"] > 0 and ra["cells_exact"] > 0
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    assert np.nanmax(np.abs(a - b)) <= 1e-9
+    if bands:
+        assert np.array_equal(np.isnan(ab), np.isnan(bb))
+        assert np.nanmax(np.abs(ab - bb)) <= 1e-6          # float32 bands
+    for key in ("CELLS_IN", "CELLS_CORRECTED", "CELLS_NODATA", "CELLS_REJECTED",
+                "cells_exact", "cells_interpolated", "reasons", "resampling_iterations"):
+        assert ra[key] == rb[key], key
+    for key in ("RMS_D_UP", "MAX_D_UP", "MAX_D_HORIZONTAL", "ACCURACY_CHECKED"):
+        assert ra[key] == pytest.approx(rb[key], rel=1e-9, abs=1e-12), key
+    assert ra["overview"].shape == rb["overview"].shape
+    assert np.allclose(ra["overview"], rb["overview"], rtol=0, atol=1e-9)
+
+
+def _fields(rng, rows, cols, nb):
+    """Smooth fields (height, di, dj, dh, nb more) on a window with invalid cells."""
+    jj, ii = np.mgrid[0:rows, 0:cols].astype(float)
+    f = [1000.0 + 30.0 * np.sin(ii / 5.0) + 2.0 * jj,
+         0.3 * np.sin(jj / 7.0) + 0.01 * ii, -0.2 * np.cos(ii / 6.0), 5.0 + 0.01 * ii * jj]
+    f += [rng.normal(size=(rows, cols)) for _ in range(nb)]
+    valid = rng.random((rows, cols)) > 0.08
+    valid[:, 0] = False
+    fields = np.stack(f)
+    fields[:, ~valid] = np.nan
+    return fields, valid
+
+
+@pytest.mark.parametrize("nearest", [False, True])
+def test_resample_window_is_resample_py(nearest):
+    """The kernel's output cells against resample.inverse_map + sample +
+    blocks._enu_of_shift, on a window with scattered invalid cells (the Taylor
+    fallback) and output cells at its edges."""
+    rng = np.random.default_rng(5)
+    rows, cols, nb = 40, 50, 4
+    fields, valid = _fields(rng, rows, cols, nb)
+    wc0, wr0, nc, nr = 0, 3, 47, 36                      # touches three window edges
+    quad = resample.quads(valid)
+    enu = rng.normal(size=(4, 2, 2)) * np.array([1.0, 1e-3, 1e-3, 1e-6])[:, None, None]
+    radii = np.array([6.39e6, 6.37e6])
+    dsm = np.full((nr, nc), np.nan)
+    bands = np.full((nb, nr, nc), np.nan)
+    de, dn, du = (np.full((nr, nc), np.nan) for _ in range(3))
+    extent = np.empty(4)
+    its, failed = kernels.resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest,
+                                          resample.TOLERANCE_CELLS, resample.MAX_ITERATIONS,
+                                          enu, radii, 12.0, dsm, bands, de, dn, du, extent)
+    # the numpy reference
+    win = valid[wr0:wr0 + nr, wc0:wc0 + nc]
+    oj, oi = np.nonzero(win)
+    qi, qj = (oi + wc0).astype(float), (oj + wr0).astype(float)
+    pi, pj, okm, it = resample.inverse_map(fields[1:3], valid, qi, qj, quad, at_cells=True)
+    vals, oks = resample.sample(fields[[0, 3] + list(range(4, 4 + nb))], valid, pi, pj,
+                                "nearest" if nearest else "bilinear", quad)
+    good = okm & oks & np.all(np.isfinite(vals[:2]), axis=0)
+    assert 0 < np.count_nonzero(~good) < good.size      # some fail, most do not
+    ref = np.full((nr, nc), np.nan)
+    ref[oj[good], oi[good]] = vals[0, good] + vals[1, good]
+    assert np.array_equal(np.isnan(dsm), np.isnan(ref))
+    assert np.nanmax(np.abs(dsm - ref)) <= 1e-12
+    assert failed == np.count_nonzero(~good)
+    assert its == it
+    for b in range(nb):
+        r = np.full((nr, nc), np.nan)
+        r[oj[good], oi[good]] = vals[2 + b, good]
+        assert np.allclose(bands[b], r, rtol=0, atol=1e-12, equal_nan=True)
+    # the ENU of the shift, written out independently of blocks._enu_of_shift
+    u, v = oi[good] / (nc - 1), oj[good] / (nr - 1)
+    m = (enu[0][None] + enu[1][None] * u[:, None, None] + enu[2][None] * v[:, None, None]
+         + enu[3][None] * (u * v)[:, None, None])
+    d = np.stack([(qi - pi)[good], (qj - pj)[good]], axis=1)
+    he = vals[0, good] + 12.0
+    e = np.einsum("nij,nj->ni", m, d) * (1.0 + he[:, None] / radii[None])
+    up = vals[1, good] - 0.5 * (e[:, 0] ** 2 / (radii[0] + he) + e[:, 1] ** 2 / (radii[1] + he))
+    assert np.allclose(de[oj[good], oi[good]], e[:, 0], rtol=1e-12, atol=1e-15)
+    assert np.allclose(dn[oj[good], oi[good]], e[:, 1], rtol=1e-12, atol=1e-15)
+    assert np.allclose(du[oj[good], oi[good]], up, rtol=1e-12, atol=1e-15)
+    assert extent[0] == pytest.approx(pi[okm].min()) and extent[3] == pytest.approx(pj[okm].max())
+
+
+def test_lattice_points_is_lattice_interpolate(tmp_path, spec):
+    """kernels.lattice_points (through blocks._lattice_points) against
+    Lattice.interpolate at random points of a built lattice (with its per-box
+    stencil offsets and the ray-trace table's vertical shift)."""
+    src = _dsm(tmp_path / "in.tif", 200, 160, 600.0, False, gdal.GDT_Float64, NODATA,
+               holes=False)
+    ds = gdal.Open(src)
+    grid = RasterGrid(ds.GetGeoTransform(), ds.RasterXSize, ds.RasterYSize,
+                      ds.GetProjection())
+    lat = lattice.build_lattice(spec, grid, 300.0, 3000.0, 1e-4, n_cells=200 * 160 * 50)
+    assert lat.off is not None and lat.shift is not None
+    job = blocks.Job(src, 1, grid, NODATA, spec, lat)
+    rng = np.random.default_rng(2)
+    n = 3000
+    gi, gj = rng.uniform(0, 199, n), rng.uniform(0, 159, n)
+    h = rng.uniform(400.0, 2900.0, n)
+    fields = list(range(len(cells.FIELDS) + len(lattice.IMAGE_FIELDS)))
+    got = blocks._lattice_points(job, gi, gj, h, fields)
+    ref = lat.interpolate(gi, gj, h, fields)
+    fin = np.isfinite(ref)
+    assert fin.mean() > 0.5
+    assert np.array_equal(np.isfinite(got), fin)
+    scale = np.nanmax(np.abs(ref), axis=1, keepdims=True)
+    assert np.nanmax(np.abs(got - ref) / scale) <= 1e-13

@@ -9,11 +9,13 @@ same counts, on cells next to nodata (the Taylor fallback), outside the photos,
 at the raster's edges, with either resampling, with and without the CORRECTIONS
 bands, on projected and geographic grids.
 """
+import types
+
 import numpy as np
 import pytest
 from osgeo import gdal, osr
 
-from stereo_refraction.processing.core.dsm import blocks, cells, kernels, lattice, resample, run
+from stereo_refraction.processing.core.dsm import cells, kernels, lattice, resample, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 from stereo_refraction.processing.core.geometry import geodesy
 from stereo_refraction.processing.core.simulation import simulate
@@ -93,21 +95,33 @@ CASES = {
 }
 
 
+def _run(tmp_path, spec, src, tag, acc, resampling, bands):
+    out = tmp_path / f"out{tag}.tif"
+    corr = tmp_path / f"corr{tag}.tif" if bands else None
+    res = run.correct_dsm(src, out, spec, accuracy_m=acc, resampling=resampling,
+                          corrections_path=corr, mode="serial",
+                          cells_per_node=0.2)     # the lattice, on this small raster
+    return _read(out), _read(corr) if bands else None, res
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
+    """The blocks computed both ways from the same lattice agree to 1e-9 m; the
+    whole run without numba (whose lattice checks round differently, so a box at the
+    threshold may go the other way) agrees within the accuracy and the rounding of
+    the output."""
     w, h, cell, geo, dtype, nodata, acc, resampling, bands = CASES[name]
     src = _dsm(tmp_path / "in.tif", w, h, cell, geo, dtype, nodata)
-    got = {}
-    for flag in ("1", "0"):
-        monkeypatch.setenv("STEREO_REFRACTION_NUMBA", flag)
-        assert kernels.enabled() == (flag == "1")
-        out = tmp_path / f"out{flag}.tif"
-        corr = tmp_path / f"corr{flag}.tif" if bands else None
-        res = run.correct_dsm(src, out, spec, accuracy_m=acc, resampling=resampling,
-                              corrections_path=corr, mode="serial",
-                              cells_per_node=0.2)     # the lattice, on this small raster
-        got[flag] = (_read(out), _read(corr) if bands else None, res)
-    (a, ab, ra), (b, bb, rb) = got["1"], got["0"]
+    a, ab, ra = _run(tmp_path, spec, src, "c", acc, resampling, bands)
+    # the lattice built compiled, the blocks by the numpy code
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
+    monkeypatch.setattr(lattice, "kernels", types.SimpleNamespace(
+        enabled=lambda: True, interpolate=kernels.interpolate))
+    assert not kernels.enabled()
+    b, bb, rb = _run(tmp_path, spec, src, "n", acc, resampling, bands)
+    monkeypatch.undo()
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
+    c, _, rc = _run(tmp_path, spec, src, "p", acc, resampling, False)
     assert ra["blocks"] > 1                       # block edges and halos are crossed
     assert ra["CELLS_REJECTED"] > 0 and ra["CELLS_NODATA"] > 0
     if acc > 0:
@@ -124,6 +138,11 @@ def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
         assert ra[key] == pytest.approx(rb[key], rel=1e-9, abs=1e-12), key
     assert ra["overview"].shape == rb["overview"].shape
     assert np.allclose(ra["overview"], rb["overview"], rtol=0, atol=1e-9)
+    # without numba at all
+    ulp = np.spacing(np.float32(np.nanmax(np.abs(a)))) if dtype == gdal.GDT_Float32 else 0.0
+    assert np.array_equal(np.isnan(a), np.isnan(c))
+    assert np.nanmax(np.abs(a - c)) <= 2 * max(acc, 1e-9) + ulp
+    assert ra["CELLS_CORRECTED"] == rc["CELLS_CORRECTED"]
 
 
 def _fields(rng, rows, cols, nb):
@@ -191,10 +210,10 @@ def test_resample_window_is_resample_py(nearest):
     assert extent[0] == pytest.approx(pi[okm].min()) and extent[3] == pytest.approx(pj[okm].max())
 
 
-def test_lattice_points_is_lattice_interpolate(tmp_path, spec):
-    """kernels.lattice_points (through blocks._lattice_points) against
-    Lattice.interpolate at random points of a built lattice (with its per-box
-    stencil offsets and the ray-trace table's vertical shift)."""
+def test_lattice_points_is_lattice_interpolate(tmp_path, spec, monkeypatch):
+    """kernels.interpolate against Lattice.interpolate's numpy code at random points
+    of a built lattice (with its per-box stencil offsets and the ray-trace table's
+    vertical shift)."""
     src = _dsm(tmp_path / "in.tif", 200, 160, 600.0, False, gdal.GDT_Float64, NODATA,
                holes=False)
     ds = gdal.Open(src)
@@ -202,13 +221,13 @@ def test_lattice_points_is_lattice_interpolate(tmp_path, spec):
                       ds.GetProjection())
     lat = lattice.build_lattice(spec, grid, 300.0, 3000.0, 1e-4, n_cells=200 * 160 * 50)
     assert lat.off is not None and lat.shift is not None
-    job = blocks.Job(src, 1, grid, NODATA, spec, lat)
     rng = np.random.default_rng(2)
     n = 3000
     gi, gj = rng.uniform(0, 199, n), rng.uniform(0, 159, n)
     h = rng.uniform(400.0, 2900.0, n)
     fields = list(range(len(cells.FIELDS) + len(lattice.IMAGE_FIELDS)))
-    got = blocks._lattice_points(job, gi, gj, h, fields)
+    got = kernels.interpolate(lat, gi, gj, h, fields)
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
     ref = lat.interpolate(gi, gj, h, fields)
     fin = np.isfinite(ref)
     assert fin.mean() > 0.5

@@ -360,45 +360,18 @@ _KERNEL_LOCK = threading.Lock()
 
 
 def _kernel_lattice(job):
-    """The lattice's arrays as kernels.lattice_window takes them (made once per
-    process and lattice)."""
+    """kernels.lattice_arrays of the job's lattice and the half formats (mm) of its
+    cameras (made once per process and lattice)."""
     lat = job.lattice
     with _KERNEL_LOCK:
         args = _KERNEL_ARGS.get(lat)
         if args is None:
-            nodes = (lat.i_nodes, lat.j_nodes, lat.h_nodes)
-            geo = np.array([(n[0], (n.size - 1) / (n[-1] - n[0])) for n in nodes])
-            lows = np.array([n[0] for n in nodes])
-            highs = np.array([n[-1] for n in nodes])
-            nint = np.array([n.size - 1 for n in nodes], np.int64)
-            orders = np.array(lat.orders, np.int64)
-            no_box = np.zeros((1, 1, 1), bool)
-            inside = lat.inside_box if lat.inside_box is not None else no_box
-            off = lat.off if lat.off is not None else (np.zeros((1, 1, 1), np.int8),) * 2
-            shift = lat.shift if lat.shift is not None else np.zeros((1, 1))
+            args = kernels.lattice_arrays(lat)
             cams = (job.spec.camera_left, job.spec.camera_right)
-            half = np.array([0.5 * c.format_mm[a] for c in cams for a in (0, 1)], float)
-            args = _KERNEL_ARGS[lat] = dict(
-                values=np.ascontiguousarray(lat.values, float), geo=geo, lows=lows,
-                highs=highs, nint=nint, orders=orders,
-                exact_box=np.ascontiguousarray(lat.exact_box),
-                inside_box=np.ascontiguousarray(inside), has_inside=lat.inside_box is not None,
-                off_i=np.ascontiguousarray(off[0]), off_j=np.ascontiguousarray(off[1]),
-                has_off=lat.off is not None, shift=np.ascontiguousarray(shift, float),
-                has_shift=lat.shift is not None, half_mm=half)
+            args["half_mm"] = np.array([0.5 * c.format_mm[a] for c in cams for a in (0, 1)],
+                                       float)
+            _KERNEL_ARGS[lat] = args
     return args
-
-
-def _lattice_points(job, gi, gj, h, fields):
-    """kernels.lattice_points of the job's lattice: (len(fields), N)."""
-    a = _kernel_lattice(job)
-    out = np.full((len(fields), gi.size), np.nan)
-    kernels.lattice_points(np.ascontiguousarray(gi, float), np.ascontiguousarray(gj, float),
-                           np.ascontiguousarray(h, float), a["values"],
-                           np.asarray(fields, np.int64), a["geo"], a["lows"], a["highs"],
-                           a["nint"], a["orders"], a["off_i"], a["off_j"], a["has_off"],
-                           a["shift"], a["has_shift"], out)
-    return out
 
 
 def _compute_block_compiled(job, window, index):
@@ -437,7 +410,8 @@ def _compute_block_compiled(job, window, index):
             gi, gj, hp = pi + float(ec0), pj + float(er0), data.reshape(-1)[pick]
             okc, _, ex = cells.exact_corrections(job.spec, grid, gi, gj, hp)
             mine = np.full((nf, pick.size), np.nan)     # (miss_after is not compared)
-            mine[:nf - 1] = _lattice_points(job, gi, gj, hp, range(nf - 1))
+            mine[:nf - 1] = kernels.interpolate(job.lattice, gi, gj, hp, range(nf - 1),
+                                                _kernel_lattice(job))
             diff = difference_m(mine, ex, grid.metres_per_cell())
             checked = float(diff[okc].max()) if np.any(okc) else 0.0
             if checked > job.accuracy_m or not okc.all():

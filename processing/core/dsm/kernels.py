@@ -30,8 +30,8 @@ try:
 except ImportError:            # optional: the numpy code serves
     numba = None
 
-__all__ = ["enabled", "lattice_window", "lattice_points", "resample_window",
-           "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
+__all__ = ["enabled", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
+           "resample_window", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
 INVALID, INTERPOLATED, EXACT, UNSEEN = 0, 1, 2, 3
@@ -53,6 +53,45 @@ else:                          # the functions stay importable (and uncalled)
         return f
 
     _inline = _jit
+
+
+def lattice_arrays(lat):
+    """The arrays of a lattice.Lattice as the loops take them (no copies of
+    contiguous arrays): ``values``, ``geo`` (3, 2) per axis i, j, s the first node
+    and the intervals per unit (lattice.Lattice._locate), ``lows``/``highs`` the
+    first and last nodes, ``nint`` the intervals, ``orders``, ``exact_box``,
+    ``inside_box``/``has_inside``, ``off_i``/``off_j``/``has_off``,
+    ``shift``/``has_shift`` (placeholders where the lattice has None)."""
+    nodes = (lat.i_nodes, lat.j_nodes, lat.h_nodes)
+    no_box = np.zeros((1, 1, 1), bool)
+    off = lat.off if lat.off is not None else (np.zeros((1, 1, 1), np.int8),) * 2
+    return dict(
+        values=np.ascontiguousarray(lat.values, float),
+        geo=np.array([(n[0], (n.size - 1) / (n[-1] - n[0])) for n in nodes]),
+        lows=np.array([n[0] for n in nodes]), highs=np.array([n[-1] for n in nodes]),
+        nint=np.array([n.size - 1 for n in nodes], np.int64),
+        orders=np.array(lat.orders, np.int64),
+        exact_box=np.ascontiguousarray(lat.exact_box),
+        inside_box=np.ascontiguousarray(lat.inside_box if lat.inside_box is not None
+                                        else no_box),
+        has_inside=lat.inside_box is not None,
+        off_i=np.ascontiguousarray(off[0]), off_j=np.ascontiguousarray(off[1]),
+        has_off=lat.off is not None,
+        shift=np.ascontiguousarray(lat.shift if lat.shift is not None else np.zeros((1, 1)),
+                                   float),
+        has_shift=lat.shift is not None)
+
+
+def interpolate(lat, i, j, h, fields, arrays=None):
+    """Lattice.interpolate through :func:`lattice_points`: (len(fields), N) at points
+    (i, j, h) (N,); ``arrays``: :func:`lattice_arrays` of ``lat`` when known."""
+    a = lattice_arrays(lat) if arrays is None else arrays
+    i, j, h = (np.ascontiguousarray(np.ravel(x), float) for x in (i, j, h))
+    out = np.full((len(fields), i.size), np.nan)
+    lattice_points(i, j, h, a["values"], np.asarray(fields, np.int64), a["geo"], a["lows"],
+                   a["highs"], a["nint"], a["orders"], a["off_i"], a["off_j"], a["has_off"],
+                   a["shift"], a["has_shift"], out)
+    return out
 
 
 @_jit

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from . import cells
+from . import cells, kernels
 from ..physics import refraction
 
 __all__ = ["Lattice", "build_lattice", "difference_m", "IMAGE_FIELDS"]
@@ -183,6 +183,8 @@ class Lattice:
         indices into cells.FIELDS (default all).  Returns (len(fields), N); NaN where a
         node of the stencil is NaN."""
         fields = list(range(len(cells.FIELDS)) if fields is None else fields)
+        if kernels.enabled():                     # the same, compiled
+            return kernels.interpolate(self, i, j, h, fields)
         h = self.to_s(i, j, h)
         k, _, _ = self._locate(h, self.h_nodes)
         b, _, _ = self._locate(j, self.j_nodes)

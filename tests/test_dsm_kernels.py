@@ -234,3 +234,16 @@ def test_lattice_points_is_lattice_interpolate(tmp_path, spec, monkeypatch):
     assert np.array_equal(np.isfinite(got), fin)
     scale = np.nanmax(np.abs(ref), axis=1, keepdims=True)
     assert np.nanmax(np.abs(got - ref) / scale) <= 1e-13
+
+
+def test_sum_squares_is_fsum():
+    """kernels.sum_squares against math.fsum (exactly rounded) over the finite values,
+    on values of mixed sizes where a naive sum loses digits."""
+    import math
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(300, 200)) * 10.0 ** rng.integers(-8, 4, size=(300, 200))
+    a[rng.random(a.shape) < 0.1] = np.nan
+    ref = math.fsum((a[np.isfinite(a)] ** 2).tolist())
+    assert kernels.sum_squares(a) == pytest.approx(ref, rel=1e-15)
+    assert kernels.sum_squares(np.full((3, 4), np.nan)) == 0.0

@@ -474,7 +474,7 @@ def _compute_block_compiled(job, window, index):
         "rejected": n_valid - n_good, "reasons": reasons,
         "exact": n_exact, "interpolated": n_interp, "checked_m": checked,
         "iterations": int(iterations),
-        "sum_d_up2": math.fsum((du_good * du_good).tolist()),
+        "sum_d_up2": float(kernels.sum_squares(du)),
         "max_d_up": float(np.abs(du_good).max()) if du_good.size else 0.0,
         "max_d_h": float(horiz.max()) if horiz.size else 0.0,
         "overview": np.stack([(gr + r0).astype(float), (gc + c0).astype(float),

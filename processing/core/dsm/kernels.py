@@ -31,7 +31,7 @@ except ImportError:            # optional: the numpy code serves
     numba = None
 
 __all__ = ["enabled", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
-           "resample_window", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
+           "resample_window", "sum_squares", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
 INVALID, INTERPOLATED, EXACT, UNSEEN = 0, 1, 2, 3
@@ -43,8 +43,19 @@ def enabled():
     return numba is not None and os.environ.get("STEREO_REFRACTION_NUMBA", "1") != "0"
 
 
+def _can_cache():
+    """numba caches compiled loops in __pycache__ beside this file, else in the user's
+    cache folder; with neither writable it would fail at the first call: compile
+    without caching then (a few seconds per process)."""
+    home_cache = os.path.join(os.path.expanduser("~"), ".cache")
+    return (bool(os.environ.get("NUMBA_CACHE_DIR"))
+            or os.access(os.path.dirname(os.path.abspath(__file__)), os.W_OK)
+            or os.access(home_cache if os.path.isdir(home_cache) else os.path.expanduser("~"),
+                         os.W_OK))
+
+
 if numba is not None:
-    _jit = numba.njit(cache=True, nogil=True)
+    _jit = numba.njit(cache=_can_cache(), nogil=True)
     #: the helpers of the loops, inlined into them (a call that passes arrays
     #: costs reference counting per call, more than the helper's work)
     _inline = numba.njit(inline="always", nogil=True)
@@ -542,3 +553,25 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
             dn[oj, oi] = b
             du[oj, oi] = dhp - 0.5 * (a * a / (radii[0] + he) + b * b / (radii[1] + he))
     return it_max, failed
+
+
+@_jit
+def sum_squares(a):
+    """Σ a² over the finite values of a (2D), compensated (Neumaier) and in one fixed
+    order: the same whatever thread or alignment (math.fsum's role in the numpy
+    code, to ~1 ulp of it)."""
+    total = 0.0
+    comp = 0.0
+    rows, cols = a.shape
+    for r in range(rows):
+        for c in range(cols):
+            v = a[r, c]
+            if np.isfinite(v):
+                x = v * v
+                t = total + x
+                if abs(total) >= abs(x):
+                    comp += (total - t) + x
+                else:
+                    comp += (x - t) + total
+                total = t
+    return total + comp

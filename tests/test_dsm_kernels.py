@@ -92,6 +92,8 @@ CASES = {
     "nearest": (330, 270, 350.0, False, gdal.GDT_Float32, NODATA, 1e-4, "nearest", True),
     "every cell exact": (300, 140, 800.0, False, gdal.GDT_Float64, NODATA, 0.0, "bilinear", True),
     "no nodata value": (330, 270, 350.0, False, gdal.GDT_Float32, None, 1e-4, "bilinear", False),
+    # a closed-form model: cubic along the height, no table levels, no vertical shift
+    "saastamoinen": (330, 270, 350.0, False, gdal.GDT_Float64, NODATA, 1e-4, "bilinear", True),
 }
 
 
@@ -111,6 +113,9 @@ def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
     threshold may go the other way) agrees within the accuracy and the rounding of
     the output."""
     w, h, cell, geo, dtype, nodata, acc, resampling, bands = CASES[name]
+    if name == "saastamoinen":
+        spec = cells.CorrectionSpec(spec.left, spec.right, spec.camera_left,
+                                    spec.camera_right, model_name="saastamoinen")
     src = _dsm(tmp_path / "in.tif", w, h, cell, geo, dtype, nodata)
     a, ab, ra = _run(tmp_path, spec, src, "c", acc, resampling, bands)
     # the lattice built compiled, the blocks by the numpy code
@@ -126,6 +131,8 @@ def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
     assert ra["CELLS_REJECTED"] > 0 and ra["CELLS_NODATA"] > 0
     if acc > 0:
         assert ra["cells_interpolated"] > 0 and ra["cells_exact"] > 0
+    if name == "saastamoinen":                   # the case is what it claims to be
+        assert ra["lattice_nodes"][2] < 10
     assert np.array_equal(np.isnan(a), np.isnan(b))
     assert np.nanmax(np.abs(a - b)) <= 1e-9
     if bands:

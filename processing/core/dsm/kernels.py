@@ -237,31 +237,52 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
     nodes; ``nint`` (3,): intervals; ``orders`` (3,); ``half_mm`` (4,): half
     format (x, y) of the left then the right camera.  Fills out (len(fields), rows,
     cols) at the interpolated cells and state (rows, cols) with INVALID,
-    INTERPOLATED, EXACT or UNSEEN."""
+    INTERPOLATED, EXACT or UNSEEN.
+
+    As lattice.Window: the node values are first interpolated along i to the
+    window's columns (per stencil offset in use, level and node row the window
+    reaches), then each cell sums its j × s stencil of those (mj·mh products a
+    field instead of mi·mj·mh)."""
     rows, cols = h.shape
     mi, mj, mh = orders[0], orders[1], orders[2]
     ni_off, nj_off = max(mi - 1, 1), max(mj - 1, 1)
     ci, cj = (mi - 1) // 2, (mj - 1) // 2
+    nf = fields.size
     gis = np.arange(cols) + float(c0)
     gjs = np.arange(rows) + float(r0)
     box_a, first_a, w_a = _axis_tables(gis, geo[0, 0], geo[0, 1], nint[0] + 1, mi, ni_off)
     box_b, first_b, w_b = _axis_tables(gjs, geo[1, 0], geo[1, 1], nint[1] + 1, mj, nj_off)
-    wk = np.empty(mh)
     img = np.empty((4, 1))
     flat = out.reshape(out.shape[0], rows * cols)
     ny, nx = values.shape[2], values.shape[3]
     vflat = values.reshape(values.shape[0], values.shape[1] * ny * nx)
-    acc = np.empty(max(fields.size, image_fields.size, 1))
-    # shift along i per node row and column (Window: _along_i, then along j)
-    shw = np.zeros((ny if has_shift else 1, cols))
+    acc = np.empty(max(nf, image_fields.size, 1))
+    # the node rows any stencil of the window's rows takes
+    blo = first_b[0, 0]
+    bhi = first_b[0, 0]
+    for o in range(nj_off):
+        for jr in range(rows):
+            blo = min(blo, first_b[o, jr])
+            bhi = max(bhi, first_b[o, jr])
+    bhi += mj
+    # the shift along i at those node rows, then along j per cell (Window)
+    shw = np.zeros((bhi - blo if has_shift else 1, cols))
     if has_shift:
-        for brow in range(ny):
+        for brow in range(blo, bhi):
             for ic in range(cols):
                 a0 = first_a[ci, ic]
                 row = shift[brow, a0] * w_a[ci, ic, 0]
                 for c in range(1, mi):
                     row += shift[brow, a0 + c] * w_a[ci, ic, c]
-                shw[brow, ic] = row
+                shw[brow - blo, ic] = row
+    # pass 1: each cell's state, and the stencils of those to interpolate
+    cell_k0 = np.empty((rows, cols), np.int64)
+    cell_oi = np.empty((rows, cols), np.int64)
+    cell_oj = np.empty((rows, cols), np.int64)
+    cell_wk = np.empty((rows, cols, mh))
+    used_i = np.zeros(ni_off, np.bool_)
+    klo = nint[2] + 1
+    khi = 0
     for jr in range(rows):
         gj = gjs[jr]
         b = box_b[jr]
@@ -277,7 +298,7 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
                 b0 = first_b[cj, jr]
                 plane = 0.0
                 for r in range(mj):
-                    plane += w_b[cj, jr, r] * shw[b0 + r, ic]
+                    plane += w_b[cj, jr, r] * shw[b0 + r - blo, ic]
                 s = hv + plane
             a = box_a[ic]
             k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
@@ -289,6 +310,7 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             oi = np.int64(off_i[k, b, a]) if has_off else ci
             oj = np.int64(off_j[k, b, a]) if has_off else cj
             k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
+            wk = cell_wk[jr, ic]
             _weights(tk - k0, mh, wk)
             if not (has_inside and inside_box[k, b, a]):
                 _interp(vflat, image_fields, img, 0, first_a[oi, ic], w_a, oi, ic,
@@ -298,8 +320,52 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
                     state[jr, ic] = st
                     continue
             state[jr, ic] = INTERPOLATED
-            _interp(vflat, fields, flat, jr * cols + ic, first_a[oi, ic], w_a, oi, ic,
-                    first_b[oj, jr], w_b, oj, jr, k0, wk, mi, mj, mh, ny, nx, acc)
+            cell_k0[jr, ic] = k0
+            cell_oi[jr, ic] = oi
+            cell_oj[jr, ic] = oj
+            used_i[oi] = True
+            klo = min(klo, k0)
+            khi = max(khi, k0 + mh)
+    if khi <= klo or nf == 0:
+        return
+    # pass 2: along i, per offset in use, field, level and node row
+    nlev = khi - klo
+    nrow = bhi - blo
+    t = np.empty((ni_off, nf, nlev, nrow, cols))
+    plane = ny * nx
+    for o in range(ni_off):
+        if not used_i[o]:
+            continue
+        for f in range(nf):
+            v = vflat[fields[f]]
+            for q in range(nlev):
+                for r in range(nrow):
+                    base = (klo + q) * plane + (blo + r) * nx
+                    for ic in range(cols):
+                        a0 = base + first_a[o, ic]
+                        row = v[a0] * w_a[o, ic, 0]
+                        for c in range(1, mi):
+                            row += v[a0 + c] * w_a[o, ic, c]
+                        t[o, f, q, r, ic] = row
+    # pass 3: along j and s per cell (Window.interpolate's order of sums)
+    for jr in range(rows):
+        for ic in range(cols):
+            if state[jr, ic] != INTERPOLATED:
+                continue
+            oi = cell_oi[jr, ic]
+            oj = cell_oj[jr, ic]
+            q0 = cell_k0[jr, ic] - klo
+            r0b = first_b[oj, jr] - blo
+            for f in range(nf):
+                acc[f] = 0.0
+            for q in range(mh):
+                wq = cell_wk[jr, ic, q]
+                for r in range(mj):
+                    w = wq * w_b[oj, jr, r]
+                    for f in range(nf):
+                        acc[f] += t[oi, f, q0 + q, r0b + r, ic] * w
+            for f in range(nf):
+                flat[f, jr * cols + ic] = acc[f]
 
 
 @_jit

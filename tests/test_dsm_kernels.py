@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from osgeo import gdal, osr
 
-from stereo_refraction.processing.core.dsm import cells, kernels, lattice, resample, run
+from stereo_refraction.processing.core.dsm import blocks, cells, kernels, lattice, resample, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 from stereo_refraction.processing.core.geometry import geodesy
 from stereo_refraction.processing.core.simulation import simulate
@@ -254,3 +254,21 @@ def test_sum_squares_is_fsum():
     ref = math.fsum((a[np.isfinite(a)] ** 2).tolist())
     assert kernels.sum_squares(a) == pytest.approx(ref, rel=1e-15)
     assert kernels.sum_squares(np.full((3, 4), np.nan)) == 0.0
+
+
+def test_a_block_failing_its_check_is_corrected_exactly(tmp_path, spec, monkeypatch):
+    """When a block's sample of interpolated cells disagrees with exact correction
+    (forced here: every check 'differs' by 1 m) the whole block is corrected cell by
+    cell, in both paths: the raster is then the ACCURACY=0 one, and no cell counts
+    as interpolated."""
+    src = _dsm(tmp_path / "in.tif", 330, 270, 350.0, False, gdal.GDT_Float64, NODATA)
+    ref, _, rref = _run(tmp_path, spec, src, "x", 0.0, "bilinear", False)
+    monkeypatch.setattr(blocks, "difference_m", lambda a, b, mpc: np.ones(a.shape[1]))
+    for flag in ("1", "0"):
+        monkeypatch.setenv("STEREO_REFRACTION_NUMBA", flag)
+        got, _, res = _run(tmp_path, spec, src, flag, 1e-4, "bilinear", False)
+        assert res["cells_interpolated"] == 0, flag
+        assert res["cells_exact"] == rref["cells_exact"], flag
+        assert res["CELLS_REJECTED"] == rref["CELLS_REJECTED"], flag
+        assert np.array_equal(np.isnan(got), np.isnan(ref)), flag
+        assert np.nanmax(np.abs(got - ref)) <= 1e-9, flag

@@ -393,6 +393,7 @@ def _compute_block_compiled(job, window, index):
     state = np.where(valid, kernels.EXACT, kernels.INVALID).astype(np.int8)
     reasons = Counter()
     checked = 0.0
+    pick = np.zeros(0, np.intp)
     if job.accuracy_m > 0:
         a = _kernel_lattice(job)
         kernels.lattice_window(
@@ -406,33 +407,46 @@ def _compute_block_compiled(job, window, index):
         if pool.size:
             rng = np.random.default_rng(index)
             pick = rng.choice(pool, min(CHECK_CELLS, pool.size), replace=False)
-            pj, pi = np.divmod(pick, shape[1])
-            gi, gj, hp = pi + float(ec0), pj + float(er0), data.reshape(-1)[pick]
-            okc, _, ex = cells.exact_corrections(job.spec, grid, gi, gj, hp)
-            mine = np.full((nf, pick.size), np.nan)     # (miss_after is not compared)
-            mine[:nf - 1] = kernels.interpolate(job.lattice, gi, gj, hp, range(nf - 1),
-                                                _kernel_lattice(job))
-            diff = difference_m(mine, ex, grid.metres_per_cell())
-            checked = float(diff[okc].max()) if np.any(okc) else 0.0
-            if checked > job.accuracy_m or not okc.all():
-                state[valid] = kernels.EXACT           # the block is corrected exactly
-                planes[1:] = np.nan
-                checked = 0.0
     flat_state = state.reshape(-1)
+    flat_h = data.reshape(-1)
+
+    def exact(sel):
+        rj, ri = np.divmod(sel, shape[1])
+        return cells.exact_corrections(job.spec, grid, ri + float(ec0), rj + float(er0),
+                                       flat_h[sel])
+
+    # the exact cells and the checked cells in one call (each call costs ~2 ms)
+    rest = np.flatnonzero(flat_state == kernels.EXACT)
+    oke, why, ex = exact(np.concatenate([rest, pick]))
+    if pick.size:
+        okc, exc = oke[rest.size:], ex[:, rest.size:]
+        oke, why, ex = oke[:rest.size], why[:rest.size], ex[:, :rest.size]
+        pj, pi = np.divmod(pick, shape[1])
+        mine = np.full((nf, pick.size), np.nan)         # (miss_after is not compared)
+        mine[:nf - 1] = kernels.interpolate(job.lattice, pi + float(ec0), pj + float(er0),
+                                            flat_h[pick], range(nf - 1), _kernel_lattice(job))
+        diff = difference_m(mine, exc, grid.metres_per_cell())
+        checked = float(diff[okc].max()) if np.any(okc) else 0.0
+        if checked > job.accuracy_m or not okc.all():
+            # the block is corrected exactly: its interpolated and unseen cells too
+            more = np.flatnonzero((flat_state == kernels.INTERPOLATED)
+                                  | (flat_state == kernels.UNSEEN))
+            okm, whym, exm = exact(more)
+            rest = np.concatenate([rest, more])
+            oke, why, ex = (np.concatenate([oke, okm]), np.concatenate([why, whym]),
+                            np.concatenate([ex, exm], axis=1))
+            state[valid] = kernels.EXACT
+            planes[1:] = np.nan
+            checked = 0.0
     n_interp = int(np.count_nonzero(flat_state == kernels.INTERPOLATED))
     n_unseen = int(np.count_nonzero((state == kernels.UNSEEN) & inner))
     if n_unseen:
         reasons[NOT_SEEN.split(" (")[0]] += n_unseen
     corrected = state == kernels.INTERPOLATED
-    rest = np.flatnonzero(flat_state == kernels.EXACT)
-    n_exact = 0
+    n_exact = int(np.count_nonzero(oke))
     if rest.size:
-        rj, ri = np.divmod(rest, shape[1])
-        oke, why, ex = cells.exact_corrections(job.spec, grid, ri + float(ec0),
-                                               rj + float(er0), data.reshape(-1)[rest])
         planes[1:].reshape(len(rows), -1)[:, rest] = ex[rows]
         corrected.reshape(-1)[rest] = oke
-        n_exact = int(np.count_nonzero(oke))
         for text in why[~oke & inner.reshape(-1)[rest]]:
             reasons[str(text).split(" (")[0]] += 1
     planes[0] = np.where(corrected, data, np.nan)

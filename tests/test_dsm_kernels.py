@@ -272,3 +272,22 @@ def test_a_block_failing_its_check_is_corrected_exactly(tmp_path, spec, monkeypa
         assert res["CELLS_REJECTED"] == rref["CELLS_REJECTED"], flag
         assert np.array_equal(np.isnan(got), np.isnan(ref)), flag
         assert np.nanmax(np.abs(got - ref)) <= 1e-9, flag
+
+
+def test_grid_fast_maps_compiled_are_the_numpy_ones(monkeypatch):
+    """grid._Interp2 (the fast cell index ↔ lon/lat maps) compiled against its numpy
+    code, bit for bit, inside and outside its nodes."""
+    x0, y0, _ = geodesy.CrsTransform("EPSG:32633").from_geodetic(LON0, LAT0, 0.0)
+    grid = RasterGrid((float(x0), 30.0, 0.0, float(y0), 0.0, -30.0), 900, 700, "EPSG:32633")
+    fwd, inv = grid._fast_maps()
+    rng = np.random.default_rng(4)
+    i, j = rng.uniform(-5, 905, 5000), rng.uniform(-5, 705, 5000)
+    (lon, lat), ok = fwd(i, j)
+    (ii, jj), ok2 = inv(lon, lat)
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
+    (lon_n, lat_n), ok_n = fwd(i, j)
+    (ii_n, jj_n), ok2_n = inv(lon, lat)
+    assert 0 < np.count_nonzero(~ok) < ok.size
+    assert np.array_equal(ok, ok_n) and np.array_equal(ok2, ok2_n)
+    for a, b, m in ((lon, lon_n, ok), (lat, lat_n, ok), (ii, ii_n, ok2), (jj, jj_n, ok2)):
+        assert np.array_equal(a[m], b[m])

@@ -190,6 +190,16 @@ class _Interp2:
 
     def __call__(self, u, v):
         """(values (nf, N), ok (N,)): ok False (values meaningless) outside the nodes."""
+        from . import kernels
+
+        if kernels.enabled():                   # the same, compiled
+            u = np.ascontiguousarray(np.ravel(u), float)
+            v = np.ascontiguousarray(np.ravel(v), float)
+            out = np.empty((self.values.shape[0], u.size))
+            ok = np.empty(u.size, bool)
+            kernels.interp2(self.values, float(self.u0), float(self.du), float(self.v0),
+                            float(self.dv), int(self.nu), int(self.nv), u, v, out, ok)
+            return out, ok
         tu = (np.asarray(u, float) - self.u0) / self.du
         tv = (np.asarray(v, float) - self.v0) / self.dv
         ok = (tu >= 0) & (tu <= self.nu - 1) & (tv >= 0) & (tv <= self.nv - 1)

@@ -31,7 +31,7 @@ except ImportError:            # optional: the numpy code serves
     numba = None
 
 __all__ = ["enabled", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
-           "resample_window", "sum_squares", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
+           "resample_window", "sum_squares", "interp2", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
 INVALID, INTERPOLATED, EXACT, UNSEEN = 0, 1, 2, 3
@@ -641,3 +641,47 @@ def sum_squares(a):
                     comp += (x - t) + total
                 total = t
     return total + comp
+
+
+@_jit
+def _lagrange4(t, w):
+    """Cubic Lagrange weights on nodes 0..3 at t into w (grid._lagrange4, same
+    products in the same order)."""
+    w[0] = -(t - 1) * (t - 2) * (t - 3) / 6
+    w[1] = t * (t - 2) * (t - 3) / 2
+    w[2] = -t * (t - 1) * (t - 3) / 2
+    w[3] = t * (t - 1) * (t - 2) / 6
+
+
+@_jit
+def interp2(values, u0, du, v0, dv, nu, nv, u, v, out, ok):
+    """grid._Interp2 at points (u, v) (N,): bicubic Lagrange of ``values`` (nf,
+    nv·nu) on the regular nodes u0 + a·du, v0 + b·dv into out (nf, N); ok[n] False
+    (out meaningless) outside the nodes."""
+    nf = values.shape[0]
+    wu = np.empty(4)
+    wv = np.empty(4)
+    row = np.empty(nf)
+    for n in range(u.size):
+        tu = (u[n] - u0) / du
+        tv = (v[n] - v0) / dv
+        inside = tu >= 0 and tu <= nu - 1 and tv >= 0 and tv <= nv - 1
+        ok[n] = inside
+        if not inside:
+            tu = 0.0
+            tv = 0.0
+        a0 = min(max(int(math.floor(tu)) - 1, 0), nu - 4)
+        b0 = min(max(int(math.floor(tv)) - 1, 0), nv - 4)
+        _lagrange4(tu - a0, wu)
+        _lagrange4(tv - b0, wv)
+        base = b0 * nu + a0
+        for f in range(nf):
+            out[f, n] = 0.0
+        for r in range(4):
+            for f in range(nf):
+                row[f] = 0.0
+            for c in range(4):
+                for f in range(nf):
+                    row[f] += values[f, base + r * nu + c] * wu[c]
+            for f in range(nf):
+                out[f, n] += row[f] * wv[r]

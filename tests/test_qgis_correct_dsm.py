@@ -88,6 +88,10 @@ def test_correctdsm_recovers_the_surface(qgis_app, tmp_path, data):
         text = handle.read()
     assert "Accuracy check" in text and text.count("<img") == 3
     assert "raytrace" in text
+    # what ran the per-cell loops (inside QGIS too: numba, installed by make setup)
+    import numba
+
+    assert f"compiled (numba {numba.__version__})" in text
     # the run details name each parameter by its label, with its id
     from qgis.core import QgsApplication
 

@@ -30,7 +30,7 @@ try:
 except ImportError:            # optional: the numpy code serves
     numba = None
 
-__all__ = ["enabled", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
+__all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
            "resample_window", "sum_squares", "interp2", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
@@ -52,6 +52,15 @@ def _can_cache():
             or os.access(os.path.dirname(os.path.abspath(__file__)), os.W_OK)
             or os.access(home_cache if os.path.isdir(home_cache) else os.path.expanduser("~"),
                          os.W_OK))
+
+
+def describe():
+    """What runs the per-cell loops, for the log and the report."""
+    if numba is None:
+        return "numpy (numba is not installed)"
+    if not enabled():
+        return "numpy (STEREO_REFRACTION_NUMBA=0)"
+    return f"compiled (numba {numba.__version__})"
 
 
 if numba is not None:

@@ -11,7 +11,7 @@ import uuid
 
 import numpy as np
 
-from . import blocks, cells
+from . import blocks, cells, kernels
 from .grid import RasterGrid
 from .lattice import CELLS_PER_NODE, build_lattice
 
@@ -158,7 +158,8 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         raise DsmError(f"INPUT: band {band} of {os.path.basename(str(input_path))} has "
                        "no valid height (every cell is nodata)")
     h_min, h_max = (float(v) for v in lo_hi)
-    say(f"Grid {grid.width} × {grid.height} cells, heights {h_min:.1f} … {h_max:.1f} m.")
+    say(f"Grid {grid.width} × {grid.height} cells, heights {h_min:.1f} … {h_max:.1f} m; "
+        f"per-cell loops: {kernels.describe()}.")
     per_node = CELLS_PER_NODE if cells_per_node is None else cells_per_node
     lat = build_lattice(spec, grid, h_min, h_max, accuracy_m,
                         n_cells=grid.width * grid.height / per_node * CELLS_PER_NODE,
@@ -237,4 +238,5 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         "lattice_checks": lat.n_checks, "halo": halo, "max_shift_cells": shift,
         "resampling_iterations": t["iterations"], "grid": grid,
         "height_range_m": (h_min, h_max), "blocks": len(wins), "accuracy_m": float(accuracy_m),
+        "kernels": kernels.describe(),
     }

@@ -71,7 +71,8 @@ def dsm_report(result, inputs, warnings=()):
             ("max |d_up| (m)", f"{result['MAX_D_UP']:.4f}"),
             ("max horizontal correction (m)", f"{result['MAX_D_HORIZONTAL']:.4f}"),
             ("resampling iterations (largest)", result["resampling_iterations"]),
-            ("blocks", result["blocks"])]
+            ("blocks", result["blocks"]),
+            ("per-cell loops", result.get("kernels", "—"))]
     body += "<h2>Statistics</h2>" + table(["statistic", "value"], rows, ["l", ""])
     if result["reasons"]:
         body += "<h2>Rejected cells</h2>" + table(

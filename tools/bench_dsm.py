@@ -8,6 +8,8 @@ Metric Camera pair.  Each run is a child process whose wall time and peak RSS
 
 - ``gdal_translate`` writing the same raster with the creation options of the
   corrected output (core/dsm/run.CREATION_OPTIONS);
+- a warm-up correction of a 512 × 512 corner (it compiles the numba loops when their
+  cache is cold: reported as ``warm_up_512_s``, not part of the comparison);
 - the correction core (core/dsm/run.correct_dsm, lattice at ACCURACY 0.1 mm, this
   machine's cores: threads, or processes with BENCH_DSM_MODE=processes) — what
   stereorefraction:correctdsm runs after reading its parameters;
@@ -17,6 +19,7 @@ Writes build/bench/dsm.json and prints it.  Run with /usr/bin/python3.
 """
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -86,7 +89,8 @@ def child(src, cams, out, accuracy):
     spec = cells.CorrectionSpec(pl, pr, cs.camera_of(pl), cs.camera_of(pr))
     t = time.perf_counter()
     res = run.correct_dsm(src, out, spec, accuracy_m=float(accuracy), mode=MODE)
-    res = {k: v for k, v in res.items() if k.isupper() or k.startswith(("cells_", "lattice"))}
+    res = {k: v for k, v in res.items()
+           if k.isupper() or k.startswith(("cells_", "lattice")) or k == "kernels"}
     res["seconds_in_core"] = time.perf_counter() - t
     print(json.dumps(res))
 
@@ -121,6 +125,16 @@ def main():
     gt_s, gt_rss, _ = measured(["gdal_translate", "-q", *co, src,
                                 os.path.join(work, "copy.tif")])
     print(f"bench_dsm: gdal_translate {gt_s:.1f} s, {gt_rss:.0f} MB", flush=True)
+    # a small run first, untimed as a figure: it compiles the per-cell loops when
+    # numba's cache is cold (after a fresh clone or an edit of core/dsm/kernels.py),
+    # which the timed runs would otherwise pay once
+    small = os.path.join(work, "small.tif")
+    subprocess.run(["gdal_translate", "-q", "-srcwin", "0", "0", "512", "512", src, small],
+                   check=True)
+    warm_s, _, _ = measured([sys.executable, __file__, "--child", small, cams,
+                             os.path.join(work, "small_out.tif"), "1e-4"])
+    print(f"bench_dsm: warm-up on 512x512 (compiles the loops if not cached): {warm_s:.1f} s",
+          flush=True)
     runs = {}
     for name, acc in (("lattice", 1e-4), ("exact", 0.0)):
         out = os.path.join(work, f"{name}.tif")
@@ -140,6 +154,7 @@ def main():
         "memory_over_gdal_translate_mb": lat_rss - gt_rss,
         "exact_s": ex_s, "exact_cells_per_s": cells / ex_s, "exact_peak_rss_mb": ex_rss,
         "lattice_vs_exact_max_m": diff, "lattice": lat_res, "exact": ex_res,
+        "warm_up_512_s": warm_s, "kernels": lat_res.get("kernels"),
         "mode": MODE, "creation_options": list(CREATION_OPTIONS), "date": time.strftime("%Y-%m-%d"),
     }
     write_summary(summary, OUT, "dsm.json", "bench_dsm", work)

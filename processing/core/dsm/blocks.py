@@ -450,7 +450,6 @@ def _compute_block_compiled(job, window, index):
         for text in why[~oke & inner.reshape(-1)[rest]]:
             reasons[str(text).split(" (")[0]] += 1
     planes[0] = np.where(corrected, data, np.nan)
-    planes[1:, ~corrected] = np.nan
     enu, radii = _enu_coefficients(grid, window)
     dsm = np.full((nr, nc), np.nan)
     nb = len(rows) - 3

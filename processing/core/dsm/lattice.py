@@ -117,6 +117,11 @@ class Lattice:
         #: inside both formats (set by build_lattice; None: none known)
         self.inside_box = None
         self.n_checks = 0
+        #: boxes (as exact_box) where a cell of the raster may land (build_lattice
+        #: with a height summary); None: not known (all may be)
+        self.occupied = None
+        #: exact corrections made to build the lattice (nodes and checks)
+        self.n_corrections = 0
 
     @property
     def n_nodes(self):
@@ -382,21 +387,56 @@ def _node_values(spec, grid, i_nodes, j_nodes, h_nodes, shift=None, workers=1):
     """The node values: cells.FIELDS, then the straight back-projection of the node
     into both photos (x1, y1, x2, y2, mm: IMAGE_FIELDS), which lets the block runner
     tell the cells both photos see without transforming each cell."""
-    kk, jj, ii = np.meshgrid(h_nodes, j_nodes, i_nodes, indexing="ij")
-    if shift is not None:
-        kk = kk - shift[None]
-    ii, jj, kk = ii.ravel(), jj.ravel(), kk.ravel()
-    ecef = grid.to_ecef(ii, jj, kk)
-    _, _, values = cells.exact_corrections(spec, grid, ii, jj, kk, ecef, workers)
-    (x1, y1), (x2, y2) = cells.image_points(spec, ecef)
-    values = np.concatenate([values, np.stack([x1, y1, x2, y2])])
-    shape = (len(h_nodes), len(j_nodes), len(i_nodes))
-    return values.reshape((values.shape[0],) + shape), None
+    nodes = _Nodes(spec, grid, i_nodes, j_nodes, h_nodes, shift)
+    nodes.correct(None, workers)
+    return nodes.values, None
+
+
+class _Nodes:
+    """The nodes of one lattice: their values (as :func:`_node_values`), the image
+    coordinates of all of them at once (a straight back-projection: cheap), the
+    exact corrections only where asked (:meth:`correct`; NaN elsewhere)."""
+
+    def __init__(self, spec, grid, i_nodes, j_nodes, h_nodes, shift=None):
+        kk, jj, ii = np.meshgrid(h_nodes, j_nodes, i_nodes, indexing="ij")
+        if shift is not None:
+            kk = kk - shift[None]
+        self.spec, self.grid = spec, grid
+        self.ii, self.jj, self.kk = ii.ravel(), jj.ravel(), kk.ravel()
+        self.ecef = grid.to_ecef(self.ii, self.jj, self.kk)
+        nf = len(cells.FIELDS)
+        shape = (len(h_nodes), len(j_nodes), len(i_nodes))
+        values = np.full((nf + len(IMAGE_FIELDS), self.ii.size), np.nan)
+        (x1, y1), (x2, y2) = cells.image_points(spec, self.ecef)
+        values[nf:] = np.stack([x1, y1, x2, y2])
+        self.values = values.reshape((values.shape[0],) + shape)
+        #: the nodes corrected so far
+        self.done = np.zeros(shape, bool)
+
+    def correct(self, need, workers=1):
+        """Correct the nodes ``need`` (bool, node shape; None: all) not yet done;
+        returns how many were corrected now."""
+        todo = ~self.done if need is None else need & ~self.done
+        sel = np.flatnonzero(todo)
+        if sel.size:
+            _, _, ex = cells.exact_corrections(self.spec, self.grid, self.ii[sel],
+                                               self.jj[sel], self.kk[sel], self.ecef[sel],
+                                               workers)
+            flat = self.values.reshape(self.values.shape[0], -1)
+            flat[:len(cells.FIELDS), sel] = ex
+            self.done.reshape(-1)[sel] = True
+        return int(sel.size)
+
+    def ok(self):
+        """Node validity for the choice of the stencils: a node corrected is ok when
+        its correction succeeded; one not (yet) corrected counts as ok (see
+        :func:`_settle`)."""
+        return ~self.done | np.all(np.isfinite(self.values[:len(cells.FIELDS)]), axis=0)
 
 
 def _axis_error(lat, spec, grid, axis, mpc, rng, exact, workers=1):
     """Largest difference at the midpoints along ``axis`` (0: i, 1: j, 2: h), in the
-    boxes that are not ``exact``."""
+    boxes that are not ``exact``, and the number of points checked."""
     nodes = [lat.i_nodes, lat.j_nodes, lat.h_nodes]
     mids = [nodes[axis][:-1] + 0.5 * np.diff(nodes[axis])]
     grids = [nodes[a] if a != axis else mids[0] for a in range(3)]
@@ -414,8 +454,8 @@ def _axis_error(lat, spec, grid, axis, mpc, rng, exact, workers=1):
     approx = lat.interpolate(ii, jj, kk, range(len(cells.FIELDS)))
     good = ok & np.all(np.isfinite(approx), axis=0)
     if not np.any(good):
-        return 0.0
-    return float(difference_m(approx[:, good], ex[:, good], mpc).max())
+        return 0.0, int(keep.size)
+    return float(difference_m(approx[:, good], ex[:, good], mpc).max()), int(keep.size)
 
 
 def _table_heights(spec):
@@ -429,7 +469,7 @@ def _table_heights(spec):
 
 
 def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, seed=0,
-                  progress=None, n_cells=None, workers=1):
+                  progress=None, n_cells=None, workers=1, heights=None):
     """The lattice for ``grid`` (dsm.grid.RasterGrid) over heights [h_min, h_max] (m)
     whose interpolation agrees with exact correction to ``accuracy_m`` (m) at the
     checked points (see the module docstring).  ``accuracy_m`` 0: a coarse lattice
@@ -438,7 +478,16 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
     twice the nodes' number in exact corrections, so the lattice gets at most
     n_cells / CELLS_PER_NODE nodes (a lattice that does not fit: all boxes exact).
     ``workers``: threads for the exact corrections of the nodes and checks (the
-    same lattice whatever their number)."""
+    same lattice whatever their number).
+
+    ``heights``: the raster's height summary (heights.HeightSummary), None: not
+    known.  With it the lattice is computed and checked only where the raster has
+    cells: a box is *occupied* when a cell may land in it (:func:`_occupied`); the
+    others are exact (a cell landing there anyway would be corrected cell by cell)
+    and their nodes are corrected only when an occupied box's stencil needs them
+    (:func:`_settle`); the centre and axis checks and the refinement's decisions
+    concern the occupied boxes (``Lattice.occupied``; None without a summary).
+    ``Lattice.n_corrections`` counts the exact corrections made (nodes, checks)."""
     if n_cells is not None:
         max_nodes = min(max_nodes, int(n_cells // CELLS_PER_NODE))
     rng = np.random.default_rng(seed)
@@ -455,10 +504,11 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
     coarse = [np.linspace(lo_i, hi_i, n[0] + 1), np.linspace(lo_j, hi_j, n[1] + 1),
               np.array([h_min, h_max])]
     values, _ = _node_values(spec, grid, *coarse, workers=workers)
+    n_corrections = int(np.prod(values.shape[1:]))
     if accuracy_m <= 0:
         lat = Lattice(*coarse, values)
         lat.exact_box[:] = True
-        return lat
+        return _finish(lat, heights, n_corrections)
     table = _table_heights(spec)
     h_order = Lattice.ORDER
     h_nodes = None
@@ -489,19 +539,30 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
     if (n[0] + 1) * (n[1] + 1) * n_levels > max_nodes:
         lat = Lattice(*coarse, values)             # too fine a raster: all exact
         lat.exact_box[:] = True
-        return lat
+        return _finish(lat, heights, n_corrections)
     rounds = 0
     while True:
         rounds += 1
         nodes = [np.linspace(lo_i, hi_i, n[0] + 1), np.linspace(lo_j, hi_j, n[1] + 1),
                  h_nodes if h_nodes is not None else np.linspace(h_min, h_max, n[2] + 1)]
         shift = shift_of(nodes[0], nodes[1]) if shift_of else None
-        values, _ = _node_values(spec, grid, *nodes, shift, workers)
-        lat = Lattice(nodes[0], nodes[1], nodes[2], values, h_order, shift)
-        exact = _static_exact(lat, spec, grid)
+        if heights is None:
+            values, _ = _node_values(spec, grid, *nodes, shift, workers)
+            lat = Lattice(nodes[0], nodes[1], nodes[2], values, h_order, shift)
+            exact = _static_exact(lat, spec, grid)
+            n_corrections += lat.n_nodes
+            seen = _complete(lat)
+            checked = exact
+        else:
+            pts = _Nodes(spec, grid, *nodes, shift)
+            lat = Lattice(nodes[0], nodes[1], nodes[2], pts.values, h_order, shift)
+            occupied = _occupied(lat, heights)
+            exact = _settle(lat, pts, spec, grid, occupied, workers)
+            n_corrections += int(np.count_nonzero(pts.done))
+            seen = _complete(lat, pts.ok()) & occupied
+            checked = exact | ~occupied           # the checks only in occupied boxes
         # boxes too big for the kink test (their radius range is wide) are exact:
         # halve them while more than KINK_FRACTION of the seen boxes are
-        seen = _complete(lat)
         kinked = np.count_nonzero(exact & seen) / max(np.count_nonzero(seen), 1)
         kink_grow = False
         if kinked > KINK_FRACTION and 4 * lat.n_nodes < KINK_NODES and n_cells:
@@ -516,8 +577,12 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         if (kink_grow and rounds <= 12
                 and (2 * sizes[0] - 1) * (2 * sizes[1] - 1) * sizes[2] <= max_nodes):
             skip |= {0, 1}
-        errors = [0.0 if a in skip else _axis_error(lat, spec, grid, a, mpc, rng, exact, workers)
-                  for a in range(3)]
+        errors = []
+        for a in range(3):
+            e, n_axis = (0.0, 0) if a in skip else _axis_error(lat, spec, grid, a, mpc, rng,
+                                                               checked, workers)
+            errors.append(e)
+            n_corrections += n_axis
         if progress is not None:
             progress(rounds, lat.n_nodes, errors)
         grow = [e > 0.5 * accuracy_m for e in errors]
@@ -528,9 +593,21 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         if not any(grow) or new_total > max_nodes or rounds > 12:
             break
         n = new
-    lat.exact_box = exact
+    lat.exact_box = checked
     _check_boxes(lat, spec, grid, accuracy_m, mpc, workers)
     lat.inside_box = _inside_boxes(lat, spec)
+    if heights is not None:
+        lat.occupied = occupied
+    lat.n_corrections = n_corrections + lat.n_checks
+    return lat
+
+
+def _finish(lat, heights, n_corrections):
+    """A lattice whose boxes are all exact: its occupied boxes (when the heights are
+    known) and the count of its exact corrections."""
+    if heights is not None:
+        lat.occupied = _occupied(lat, heights)
+    lat.n_corrections = n_corrections
     return lat
 
 
@@ -562,19 +639,23 @@ def _inside_boxes(lat, spec):
     return out
 
 
-def _complete(lat):
-    """The boxes whose stencil nodes are all corrected."""
-    nodes_ok = np.all(np.isfinite(lat.values[:len(cells.FIELDS)]), axis=0)
+def _complete(lat, nodes_ok=None):
+    """The boxes whose stencil nodes are all corrected (``nodes_ok``: the node
+    validity when not that of the values, see _Nodes.ok)."""
+    if nodes_ok is None:
+        nodes_ok = np.all(np.isfinite(lat.values[:len(cells.FIELDS)]), axis=0)
     return _stencil_reduce(nodes_ok, lat, np.logical_and, True)
 
 
-def _static_exact(lat, spec, grid):
+def _static_exact(lat, spec, grid, nodes_ok=None):
     """The boxes that are exact whatever the check: every stencil (offsets
     :meth:`Lattice.offsets`, the centred one first) has a node missing or may be
     crossed by a kink of a radial distortion table (module docstring, 2.).  Sets
-    ``lat.off`` to the first stencil of each box that is clear of both."""
+    ``lat.off`` to the first stencil of each box that is clear of both.
+    ``nodes_ok``: the node validity (default: the node's correction is finite)."""
     nf = len(cells.FIELDS)
-    nodes_ok = np.all(np.isfinite(lat.values[:nf]), axis=0)
+    if nodes_ok is None:
+        nodes_ok = np.all(np.isfinite(lat.values[:nf]), axis=0)
     fields = []
     for side, (cam, radii) in enumerate(zip((spec.camera_left, spec.camera_right),
                                             _kink_radii(spec))):
@@ -630,3 +711,116 @@ def _check_boxes(lat, spec, grid, accuracy_m, mpc, workers=1):
         lat.checked_m = float(kept.max()) if kept.size else 0.0
         lat.n_checks = int(k.size)
     lat.exact_box = exact
+
+
+#: the occupancy test widens each box column's range of s by this much (m): s of a
+#: cell is its height (the raster's value, exactly as the summary holds it) plus the
+#: interpolated shift, bounded below; their rounding (~1e-12 m) and that of the
+#: box search (_locate) are many orders of magnitude smaller
+OCCUPANCY_MARGIN_M = 0.01
+#: ... and each box column by this many cells each way (cells)
+OCCUPANCY_PAD_CELLS = 1
+
+
+def _occupied(lat, heights):
+    """The boxes (as exact_box) where a cell of the raster may land: the box's
+    interval of s meets the range of s over its column, which is the range of the
+    heights of the summary's tiles overlapping the column (heights.HeightSummary,
+    widened by one tile: a cell on a column's edge may be located in the
+    neighbouring column by rounding) plus the range of the shift over the column
+    (:func:`_shift_bounds`), widened by OCCUPANCY_MARGIN_M."""
+    i_n, j_n = lat.i_nodes, lat.j_nodes
+    pad = OCCUPANCY_PAD_CELLS
+    lo, hi = heights.column_ranges(np.ceil(i_n[:-1]) - pad, np.floor(i_n[1:]) + pad,
+                                   np.ceil(j_n[:-1]) - pad, np.floor(j_n[1:]) + pad)
+    if lat.shift is not None:
+        s_lo, s_hi = _shift_bounds(lat)
+        lo, hi = lo + s_lo, hi + s_hi
+    lo = lo - OCCUPANCY_MARGIN_M
+    hi = hi + OCCUPANCY_MARGIN_M
+    h = lat.h_nodes
+    return (h[:-1, None, None] <= hi[None]) & (h[1:, None, None] >= lo[None])
+
+
+def _shift_bounds(lat):
+    """Per box column (ny − 1, nx − 1), bounds (m) of the shift s − h interpolated
+    anywhere in the column.  The shift at a point is Σ w·shift over its stencil
+    (Lattice.to_s: centred, the column's own) with Σ w = 1, so it lies within
+    L · max|shift − mid| of any mid, L ≥ Σ|w| (Lattice.lebesgue, which bounds the
+    product of the axes' sums); mid and the radius are taken over the stencil's
+    nodes widened by one node each way (the neighbouring columns' stencils too)."""
+    sh = lat.shift
+    ny, nx = sh.shape
+    mi, mj = lat.orders[:2]
+
+    def spans(n_nodes, m):
+        k0 = Lattice.stencil_start(np.arange(n_nodes - 1), m, n_nodes)
+        return np.maximum(k0 - 1, 0), np.minimum(k0 + m, n_nodes - 1)
+
+    a0, a1 = spans(nx, mi)
+    b0, b1 = spans(ny, mj)
+    lo = np.stack([sh[:, a:b + 1].min(axis=1) for a, b in zip(a0, a1)], axis=1)
+    hi = np.stack([sh[:, a:b + 1].max(axis=1) for a, b in zip(a0, a1)], axis=1)
+    lo = np.stack([lo[a:b + 1].min(axis=0) for a, b in zip(b0, b1)])
+    hi = np.stack([hi[a:b + 1].max(axis=0) for a, b in zip(b0, b1)])
+    mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo) * lat.lebesgue()
+    return mid - rad, mid + rad
+
+
+def _dilate(boxes, axis, m, n_nodes, offset):
+    """The nodes along ``axis`` of the stencils (order m, offset ``offset``) of the
+    boxes ``boxes`` (bool, n_nodes − 1 along axis): node q is one when a box k with
+    start(k) ≤ q ≤ start(k) + m − 1 is set (the starts grow with k, so those boxes
+    are a run, counted from a cumulative sum)."""
+    starts = Lattice.stencil_start(np.arange(n_nodes - 1), m, n_nodes, offset)
+    q = np.arange(n_nodes)
+    k_lo = np.searchsorted(starts + (m - 1), q, side="left")
+    k_hi = np.searchsorted(starts, q, side="right")          # one past the last
+    c = np.cumsum(boxes, axis=axis, dtype=np.int64)
+    pad = [(0, 0)] * boxes.ndim
+    pad[axis] = (1, 0)
+    c = np.pad(c, pad)
+    k_hi = np.maximum(k_hi, k_lo)
+    return (np.take(c, k_hi, axis=axis) - np.take(c, k_lo, axis=axis)) > 0
+
+
+def _stencil_nodes(lat, boxes):
+    """The nodes (bool, nz × ny × nx) of the stencils of the boxes ``boxes`` (each
+    box with its own offsets, :attr:`Lattice.off`): what interpolating in them,
+    and checking them, reads (the inverse of _stencil_reduce)."""
+    nz, ny, nx = lat.values.shape[1:]
+    oi, oj, oh = lat.orders
+    if lat.off is None:
+        groups = [((None, None), boxes)]
+    else:
+        groups = [(o, boxes & (lat.off[0] == o[0]) & (lat.off[1] == o[1]))
+                  for o in lat.offsets()]
+    out = np.zeros((nz, ny, nx), bool)
+    for (off_i, off_j), sel in groups:
+        if not np.any(sel):
+            continue
+        d = _dilate(sel, 0, oh, nz, None)
+        d = _dilate(d, 1, oj, ny, off_j)
+        out |= _dilate(d, 2, oi, nx, off_i)
+    return out
+
+
+def _settle(lat, nodes, spec, grid, occupied, workers=1):
+    """The static exact boxes (_static_exact) of a lattice whose nodes are corrected
+    only where the occupied boxes' stencils need them; corrects those nodes.
+
+    A node not yet corrected counts as ok in the choice of the stencils
+    (_Nodes.ok); the nodes of the chosen stencils of the occupied boxes that are
+    not exact are then corrected.  When all of them succeed, each occupied box has
+    the stencil it gets with every node corrected: the stencils tried before it
+    fail on a kink or a node known to have failed, whatever the nodes not
+    corrected; otherwise (a new node failed) the choice is made again.  Returns
+    the static exact boxes; sets ``lat.off``."""
+    while True:
+        exact = _static_exact(lat, spec, grid, nodes.ok())
+        need = _stencil_nodes(lat, occupied & ~exact) & ~nodes.done
+        if not np.any(need):
+            return exact
+        nodes.correct(need, workers)
+        if np.all(np.isfinite(nodes.values[:len(cells.FIELDS)][:, need])):
+            return exact

@@ -11,7 +11,7 @@ import uuid
 
 import numpy as np
 
-from . import blocks, cells
+from . import blocks, cells, heights
 from .grid import RasterGrid
 from .lattice import CELLS_PER_NODE, build_lattice
 
@@ -147,29 +147,39 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
                           ds.GetProjection(), spec.geoid_undulation_m)
     except ValueError as exc:
         raise DsmError(f"INPUT: {exc}") from None
+    # one pass over the input: the height range and where the heights are (the
+    # lattice is built only where the raster has cells)
     gdal.PushErrorHandler("CPLQuietErrorHandler")
     try:
-        lo_hi = rb.ComputeRasterMinMax(False)
-    except RuntimeError:
-        lo_hi = None
+        summary = heights.summarize_band(rb, nodata, cancelled=cancelled)
+    except RuntimeError as exc:
+        raise DsmError(f"INPUT: cannot read band {band} of "
+                       f"{os.path.basename(str(input_path))}: {exc}") from None
     finally:
         gdal.PopErrorHandler()
-    if lo_hi is None or not all(np.isfinite(lo_hi)):
+    if summary is None:
+        raise Cancelled("cancelled: no output was written")
+    if not summary.n_valid:
         raise DsmError(f"INPUT: band {band} of {os.path.basename(str(input_path))} has "
                        "no valid height (every cell is nodata)")
-    h_min, h_max = (float(v) for v in lo_hi)
+    h_min, h_max = summary.h_min, summary.h_max
     say(f"Grid {grid.width} × {grid.height} cells, heights {h_min:.1f} … {h_max:.1f} m.")
     per_node = CELLS_PER_NODE if cells_per_node is None else cells_per_node
     lat = build_lattice(spec, grid, h_min, h_max, accuracy_m,
                         n_cells=grid.width * grid.height / per_node * CELLS_PER_NODE,
-                        workers=1 if mode == "serial" else (workers or blocks.local_workers()))
+                        workers=1 if mode == "serial" else (workers or blocks.local_workers()),
+                        heights=summary)
     n_boxes = lat.exact_box.size
-    n_exact_boxes = int(np.count_nonzero(lat.exact_box))
+    occupied = lat.occupied if lat.occupied is not None else np.ones(lat.exact_box.shape, bool)
+    n_occupied = int(np.count_nonzero(occupied))
+    # the boxes corrected cell by cell among those where cells may land
+    n_exact_boxes = int(np.count_nonzero(lat.exact_box & occupied))
     if accuracy_m > 0:
-        say(f"Lattice {lat.i_nodes.size} × {lat.j_nodes.size} × {lat.h_nodes.size} nodes; "
-            f"{n_boxes - n_exact_boxes} of {n_boxes} boxes interpolated (checked at their "
-            f"centres: largest difference {lat.checked_m * 1000:.4f} mm), the others "
-            "corrected cell by cell.")
+        say(f"Lattice {lat.i_nodes.size} × {lat.j_nodes.size} × {lat.h_nodes.size} nodes "
+            f"({n_boxes} boxes); {n_occupied - n_exact_boxes} of {n_occupied} occupied "
+            f"boxes interpolated (checked at their centres: largest difference "
+            f"{lat.checked_m * 1000:.4f} mm), the others corrected cell by cell; "
+            f"{lat.n_corrections} exact corrections for the lattice.")
     else:
         say("ACCURACY = 0: every cell is corrected exactly.")
     shift = lat.max_shift_cells()
@@ -234,6 +244,7 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         "cells_exact": t["exact"], "cells_interpolated": t["interpolated"],
         "lattice_nodes": (lat.i_nodes.size, lat.j_nodes.size, lat.h_nodes.size),
         "lattice_boxes": n_boxes, "lattice_exact_boxes": n_exact_boxes,
+        "lattice_occupied_boxes": n_occupied, "lattice_corrections": lat.n_corrections,
         "lattice_checks": lat.n_checks, "halo": halo, "max_shift_cells": shift,
         "resampling_iterations": t["iterations"], "grid": grid,
         "height_range_m": (h_min, h_max), "blocks": len(wins), "accuracy_m": float(accuracy_m),

@@ -26,6 +26,15 @@ a bound that was checked against exact correction:
    kink actually runs through, or nearly, are exact.
 3. The block runner checks a sample of real cells of every block against exact
    correction (blocks.py), and corrects a block exactly when one fails.
+4. Only where the raster has cells (given its height summary, heights.py): a box
+   column of ~30 × 30 cells holds terrain spanning a few of the height intervals.
+   A box is *occupied* when a cell may land in it (its interval of s meets the
+   column's heights, shifted: :func:`_occupied`); the others are exact (a cell
+   that lands there anyway is corrected by itself: only slower), their nodes are
+   not corrected unless an occupied box's stencil needs them (:func:`_settle`),
+   and the checks of 1. and 2. and the refinement's decisions concern the
+   occupied boxes only.  The occupied boxes get the stencils, the node values
+   and the checks the full lattice of the same nodes gives them.
 
 Errors are measured in metres: the largest of |Δd_east|, |Δd_north|, |Δd_up|,
 |Δdh| and the horizontal shift |Δdi|, |Δdj| times the cell size.

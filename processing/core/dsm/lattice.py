@@ -656,45 +656,112 @@ def _complete(lat, nodes_ok=None):
     return _stencil_reduce(nodes_ok, lat, np.logical_and, True)
 
 
-def _static_exact(lat, spec, grid, nodes_ok=None):
+class _Reduction:
+    """Stencil reductions (``func``: np.minimum / np.maximum / np.logical_and) of a
+    node array for several stencil offsets, as :func:`_stencil_reduce` makes them
+    (the same steps, axis by axis: h, j, i), sharing the step along h (the same for
+    every offset) and along j (per offset along j)."""
+
+    def __init__(self, lat, a, func):
+        self.lat, self.func = lat, func
+        self.along_h = self._step(a, 0, lat.orders[2], None)
+        self.along_j = {}
+
+    def _step(self, a, axis, m, offset):
+        # the reduction over every run of m nodes (views: no gather), then one
+        # gather of the boxes' runs
+        n = a.shape[axis]
+        starts = Lattice.stencil_start(np.arange(n - 1), m, n, offset)
+
+        def run(c):
+            index = [slice(None)] * a.ndim
+            index[axis] = slice(c, n - m + 1 + c)
+            return a[tuple(index)]
+
+        runs = run(0)
+        if m > 1:
+            runs = self.func(runs, run(1))
+            for c in range(2, m):
+                self.func(runs, run(c), out=runs)
+        return np.take(runs, starts, axis=axis)
+
+    def __call__(self, offset):
+        off_i, off_j = offset
+        oi, oj = self.lat.orders[:2]
+        if off_j not in self.along_j:
+            self.along_j[off_j] = self._step(self.along_h, 1, oj, off_j)
+        return self._step(self.along_j[off_j], 2, oi, off_i)
+
+
+class _Kinks:
+    """The kink test of the stencils of a lattice (module docstring, 2.): per stencil
+    offset (``combos``: :meth:`Lattice.offsets`, the centred one first; only the
+    centred one without radial tables), the boxes no kink of a radial distortion
+    table may cross (:meth:`free`, None: no kinks), computed once per offset."""
+
+    def __init__(self, lat, spec):
+        nf = len(cells.FIELDS)
+        self.fields = []
+        for side, (cam, radii) in enumerate(zip((spec.camera_left, spec.camera_right),
+                                                _kink_radii(spec))):
+            if radii is None:
+                continue
+            # the straight back-projection of the nodes (IMAGE_FIELDS)
+            x, y = lat.values[nf + 2 * side], lat.values[nf + 2 * side + 1]
+            pp = cam.principal_point_mm
+            r = np.hypot(x - pp[0], y - pp[1])
+            r = np.where(np.isfinite(r), r, -1e9)
+            self.fields.append((_Reduction(lat, np.where(r >= 0, r, np.inf), np.minimum),
+                                _Reduction(lat, r, np.maximum), radii))
+        self.combos = lat.offsets() if self.fields else [(None, None)]
+        self._free = {}
+
+    def free(self, n):
+        if not self.fields:
+            return None
+        if n not in self._free:
+            o = self.combos[n]
+            ok = None
+            for r_lo, r_hi, radii in self.fields:
+                rmin, rmax = r_lo(o), r_hi(o)
+                # the radius is nearly linear over a stencil away from the principal point
+                margin = 0.05 * (rmax - rmin) + 0.01
+                lo = rmin - margin
+                hi = rmax + margin
+                # a table radius in [lo, hi]: the count of radii below hi exceeds those
+                # below lo
+                clear = ~(np.searchsorted(radii, hi, side="right")
+                          > np.searchsorted(radii, lo, side="left"))
+                ok = clear if ok is None else ok & clear
+            self._free[n] = ok
+        return self._free[n]
+
+
+def _static_exact(lat, spec, grid, nodes_ok=None, kinks=None):
     """The boxes that are exact whatever the check: every stencil (offsets
     :meth:`Lattice.offsets`, the centred one first) has a node missing or may be
     crossed by a kink of a radial distortion table (module docstring, 2.).  Sets
     ``lat.off`` to the first stencil of each box that is clear of both.
-    ``nodes_ok``: the node validity (default: the node's correction is finite)."""
+    ``nodes_ok``: the node validity (default: the node's correction is finite);
+    ``kinks``: the lattice's :class:`_Kinks` when already made."""
     nf = len(cells.FIELDS)
     if nodes_ok is None:
         nodes_ok = np.all(np.isfinite(lat.values[:nf]), axis=0)
-    fields = []
-    for side, (cam, radii) in enumerate(zip((spec.camera_left, spec.camera_right),
-                                            _kink_radii(spec))):
-        if radii is None:
-            continue
-        # the straight back-projection of the nodes (IMAGE_FIELDS)
-        x, y = lat.values[nf + 2 * side], lat.values[nf + 2 * side + 1]
-        pp = cam.principal_point_mm
-        r = np.hypot(x - pp[0], y - pp[1])
-        r = np.where(np.isfinite(r), r, -1e9)
-        fields.append((np.where(r >= 0, r, np.inf), r, radii))
-    combos = lat.offsets() if fields else [(None, None)]
+    if kinks is None:
+        kinks = _Kinks(lat, spec)
+    combos = kinks.combos
+    valid = _Reduction(lat, nodes_ok, np.logical_and)
     chosen = np.full(lat.exact_box.shape, -1, np.int16)
     for n, o in enumerate(combos):
-        ok = _stencil_reduce(nodes_ok, lat, np.logical_and, True, o)
-        for r_lo, r_hi, radii in fields:
-            rmin = _stencil_reduce(r_lo, lat, np.minimum, np.inf, o)
-            rmax = _stencil_reduce(r_hi, lat, np.maximum, -np.inf, o)
-            # the radius is nearly linear over a stencil away from the principal point
-            margin = 0.05 * (rmax - rmin) + 0.01
-            lo = rmin - margin
-            hi = rmax + margin
-            # a table radius in [lo, hi]: the count of radii below hi exceeds those below lo
-            ok &= ~(np.searchsorted(radii, hi, side="right")
-                    > np.searchsorted(radii, lo, side="left"))
+        ok = valid(o)
+        free = kinks.free(n)
+        if free is not None:
+            ok &= free
         chosen[ok & (chosen < 0)] = n
         if np.all(chosen >= 0):
             break
     exact = chosen < 0
-    if fields:
+    if kinks.fields:
         table = np.array([c for c in combos], np.int8)           # (n, 2)
         pick = np.where(exact, 0, chosen)
         lat.off = (table[pick, 0], table[pick, 1])
@@ -825,8 +892,9 @@ def _settle(lat, nodes, spec, grid, occupied, workers=1):
     fail on a kink or a node known to have failed, whatever the nodes not
     corrected; otherwise (a new node failed) the choice is made again.  Returns
     the static exact boxes; sets ``lat.off``."""
+    kinks = _Kinks(lat, spec)
     while True:
-        exact = _static_exact(lat, spec, grid, nodes.ok())
+        exact = _static_exact(lat, spec, grid, nodes.ok(), kinks)
         need = _stencil_nodes(lat, occupied & ~exact) & ~nodes.done
         if not np.any(need):
             return exact

@@ -91,12 +91,16 @@ def _reduce(data, nodata, tile):
     valid = _valid(data, nodata)
     nr, nc = data.shape
     tr, tc = -(-nr // tile), -(-nc // tile)
-    lo = np.full((tr * tile, tc * tile), np.inf)
-    hi = np.full((tr * tile, tc * tile), -np.inf)
-    lo[:nr, :nc] = np.where(valid, data, np.inf)
-    hi[:nr, :nc] = np.where(valid, data, -np.inf)
-    lo = lo.reshape(tr, tile, tc, tile).min(axis=(1, 3))
-    hi = hi.reshape(tr, tile, tc, tile).max(axis=(1, 3))
+    out = []
+    for fill in (np.inf, -np.inf):
+        v = np.where(valid, data, fill)
+        if (tr * tile, tc * tile) != (nr, nc):          # a window on the raster's edge
+            full = np.full((tr * tile, tc * tile), fill)
+            full[:nr, :nc] = v
+            v = full
+        v = v.reshape(tr, tile, tc, tile)
+        out.append(v.min(axis=(1, 3)) if fill > 0 else v.max(axis=(1, 3)))
+    lo, hi = out
     empty = ~np.isfinite(lo)
     lo[empty] = np.nan
     hi[empty] = np.nan

@@ -167,7 +167,7 @@ def test_tile_size_keeps_the_summary_small(w, h, expected):
     assert t == 16 or -(-w // (t // 2)) * -(-h // (t // 2)) > heights.MAX_TILES
 
 
-def _lattices(pair, path, monkeypatch, counter=None):
+def _lattices(pair, path):
     """(spec, grid, summary) of a raster file, as run.correct_dsm makes them."""
     ds = gdal.Open(path)
     band = ds.GetRasterBand(1)
@@ -185,7 +185,7 @@ def test_every_cell_lands_in_an_occupied_box(tmp_path, pair, tile):
     cells lie below it in s.)"""
     a = _terrain(160, 120)
     path = _write(tmp_path / "t.tif", a, "EPSG:32633", 1000.0)
-    spec, grid, summary = _lattices(pair, path, None)
+    spec, grid, summary = _lattices(pair, path)
     first = lattice.build_lattice(spec, grid, summary.h_min, summary.h_max, 1e-4,
                                   n_cells=a.size / 0.05, heights=summary)
     assert first.shift is not None                   # the ray-traced levels: s = h + shift
@@ -218,7 +218,7 @@ def test_stencil_nodes_against_brute_force(tmp_path, pair):
     stencil with Lattice.stencil_start and its offsets."""
     a = _terrain(160, 120)
     path = _write(tmp_path / "t.tif", a, "EPSG:32633", 1000.0)
-    spec, grid, summary = _lattices(pair, path, None)
+    spec, grid, summary = _lattices(pair, path)
     lat = lattice.build_lattice(spec, grid, summary.h_min, summary.h_max, 1e-4,
                                 n_cells=a.size / 0.05, heights=summary)
     assert lat.off is not None and len(np.unique(lat.off[0])) > 1   # offsets in use
@@ -237,12 +237,23 @@ def test_stencil_nodes_against_brute_force(tmp_path, pair):
     assert np.array_equal(got, want)
 
 
-def _full_lattice(monkeypatch):
-    """Make run.correct_dsm build the full lattice (no height summary)."""
-    def full(*args, **kw):
+def _three_runs(tmp_path, pair, monkeypatch, src, cells_per_node):
+    """correct_dsm of ``src`` with the occupancy lattice, the full lattice (no
+    height summary) and ACCURACY = 0: their results and rasters."""
+    kw = dict(mode="serial", cells_per_node=cells_per_node)
+    occ = run.correct_dsm(src, tmp_path / "occ.tif", _spec(pair), **kw)
+    exact = run.correct_dsm(src, tmp_path / "exact.tif", _spec(pair), accuracy_m=0.0,
+                            mode="serial")
+
+    def full_lattice(*args, **kw):
         kw["heights"] = None
         return lattice.build_lattice(*args, **kw)
-    monkeypatch.setattr(run, "build_lattice", full)
+
+    with monkeypatch.context() as m:
+        m.setattr(run, "build_lattice", full_lattice)
+        full = run.correct_dsm(src, tmp_path / "full.tif", _spec(pair), **kw)
+    rasters = [_read(tmp_path / n) for n in ("occ.tif", "full.tif", "exact.tif")]
+    return occ, full, exact, rasters
 
 
 @pytest.mark.parametrize("crs,cell_m", [("EPSG:32633", 1000.0), ("EPSG:4326", 1000.0)])
@@ -253,14 +264,7 @@ def test_occupancy_gives_the_full_lattice_raster(tmp_path, pair, monkeypatch, cr
     lands in: the next test)."""
     a = _terrain(160, 120)
     src = _write(tmp_path / "in.tif", a, crs, cell_m)
-    kw = dict(mode="serial", cells_per_node=0.13)
-    occ = run.correct_dsm(src, tmp_path / "occ.tif", _spec(pair), **kw)
-    exact = run.correct_dsm(src, tmp_path / "exact.tif", _spec(pair), accuracy_m=0.0,
-                            mode="serial")
-    with monkeypatch.context() as m:
-        _full_lattice(m)
-        full = run.correct_dsm(src, tmp_path / "full.tif", _spec(pair), **kw)
-    o, f, e = (_read(tmp_path / n) for n in ("occ.tif", "full.tif", "exact.tif"))
+    occ, full, _, (o, f, e) = _three_runs(tmp_path, pair, monkeypatch, src, 0.13)
     assert np.array_equal(np.isnan(o), np.isnan(f)) and np.array_equal(np.isnan(o),
                                                                        np.isnan(e))
     assert np.isnan(o).sum() == np.isnan(a).sum() + occ["CELLS_REJECTED"]
@@ -285,15 +289,8 @@ def test_refinement_decides_on_occupied_boxes(tmp_path, pair, monkeypatch):
     rasters stay within ACCURACY of exact correction."""
     a = _terrain(160, 120)
     src = _write(tmp_path / "in.tif", a, "EPSG:32633", 500.0)
-    kw = dict(mode="serial", cells_per_node=0.05)
-    occ = run.correct_dsm(src, tmp_path / "occ.tif", _spec(pair), **kw)
-    exact = run.correct_dsm(src, tmp_path / "exact.tif", _spec(pair), accuracy_m=0.0,
-                            mode="serial")
-    with monkeypatch.context() as m:
-        _full_lattice(m)
-        full = run.correct_dsm(src, tmp_path / "full.tif", _spec(pair), **kw)
+    occ, full, _, (o, f, e) = _three_runs(tmp_path, pair, monkeypatch, src, 0.05)
     assert occ["lattice_nodes"] == (65, 49, 24) and full["lattice_nodes"] == (129, 49, 24)
-    o, f, e = (_read(tmp_path / n) for n in ("occ.tif", "full.tif", "exact.tif"))
     assert np.nanmax(np.abs(o - e)) <= 1e-4 and np.nanmax(np.abs(f - e)) <= 1e-4
     assert occ["cells_interpolated"] > 0.8 * occ["CELLS_CORRECTED"]
     assert occ["lattice_corrections"] < 0.3 * full["lattice_corrections"]
@@ -304,7 +301,7 @@ def test_exact_node_corrections_drop(tmp_path, pair, monkeypatch):
     fewer with the summary, and Lattice.n_corrections says how many."""
     a = _terrain(160, 120)
     path = _write(tmp_path / "t.tif", a, "EPSG:32633", 1000.0)
-    spec, grid, summary = _lattices(pair, path, None)
+    spec, grid, summary = _lattices(pair, path)
     counts = []
     real = cells.exact_corrections
 

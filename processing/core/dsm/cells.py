@@ -21,7 +21,7 @@ from ..geometry.projection import object_to_image, outside_format
 from ..physics import refraction
 
 __all__ = ["FIELDS", "CorrectionSpec", "correct_ecef", "exact_corrections", "image_points",
-           "seen_by_both"]
+           "seen_by_both", "seen_in_images"]
 
 FIELDS = ("di", "dj", "dh", "d_east", "d_north", "d_up", "miss_after")
 #: the fields the output DSM needs (the others only for the CORRECTIONS bands)
@@ -149,9 +149,14 @@ def image_points(spec, points_ecef):
 def seen_by_both(spec, points_ecef):
     """True where a point projects in front of both cameras and inside both formats:
     the test by which the point corrector rejects a point it cannot correct."""
+    return seen_in_images(spec, image_points(spec, points_ecef))
+
+
+def seen_in_images(spec, images):
+    """:func:`seen_by_both` from the points' straight back-projections ``images``
+    (as :func:`image_points` gives them: ((x1, y1), (x2, y2)), mm)."""
     seen = None
-    for (x, y), cam in zip(image_points(spec, points_ecef),
-                           (spec.camera_left, spec.camera_right)):
+    for (x, y), cam in zip(images, (spec.camera_left, spec.camera_right)):
         inside = ~outside_format(cam.format_mm, x, y)
         seen = inside if seen is None else seen & inside
     return seen

@@ -416,9 +416,12 @@ class _Nodes:
         nf = len(cells.FIELDS)
         shape = (len(h_nodes), len(j_nodes), len(i_nodes))
         values = np.full((nf + len(IMAGE_FIELDS), self.ii.size), np.nan)
-        (x1, y1), (x2, y2) = cells.image_points(spec, self.ecef)
+        images = cells.image_points(spec, self.ecef)
+        (x1, y1), (x2, y2) = images
         values[nf:] = np.stack([x1, y1, x2, y2])
         self.values = values.reshape((values.shape[0],) + shape)
+        #: the nodes both photos see: the others the corrector rejects (cells._exact)
+        self.seen = cells.seen_in_images(spec, images).reshape(shape)
         #: the nodes corrected so far
         self.done = np.zeros(shape, bool)
 
@@ -438,9 +441,11 @@ class _Nodes:
 
     def ok(self):
         """Node validity for the choice of the stencils: a node corrected is ok when
-        its correction succeeded; one not (yet) corrected counts as ok (see
+        its correction succeeded; one not (yet) corrected when both photos see it
+        (the corrector rejects the others: they are known to fail; see
         :func:`_settle`)."""
-        return ~self.done | np.all(np.isfinite(self.values[:len(cells.FIELDS)]), axis=0)
+        return np.where(self.done, np.all(np.isfinite(self.values[:len(cells.FIELDS)]),
+                                          axis=0), self.seen)
 
 
 def _axis_error(lat, spec, grid, axis, mpc, rng, exact, workers=1):
@@ -566,10 +571,12 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
             pts = _Nodes(spec, grid, *nodes, shift)
             lat = Lattice(nodes[0], nodes[1], nodes[2], pts.values, h_order, shift)
             occupied = _occupied(lat, heights)
-            exact = _settle(lat, pts, spec, grid, occupied, workers)
-            n_corrections += int(np.count_nonzero(pts.done))
-            seen = _complete(lat, pts.ok()) & occupied
-            checked = exact | ~occupied           # the checks only in occupied boxes
+            kinks = _Kinks(lat, spec)
+            # the kink test on the nodes both photos see (the others fail for sure)
+            # decides on halving the boxes before any node is corrected
+            exact = _static_exact(lat, spec, grid, pts.seen, kinks)
+            seen = _complete(lat, pts.seen) & occupied
+            settled = False
         # boxes too big for the kink test (their radius range is wide) are exact:
         # halve them while more than KINK_FRACTION of the seen boxes are
         kinked = np.count_nonzero(exact & seen) / max(np.count_nonzero(seen), 1)
@@ -586,6 +593,13 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         if (kink_grow and rounds <= 12
                 and (2 * sizes[0] - 1) * (2 * sizes[1] - 1) * sizes[2] <= max_nodes):
             skip |= {0, 1}
+        if heights is not None and skip != {0, 1, 2}:
+            # a round that checks: its nodes are corrected where the occupied boxes
+            # need them (a round that only halves the boxes corrects none)
+            exact = _settle(lat, pts, spec, grid, occupied, workers, kinks)
+            n_corrections += int(np.count_nonzero(pts.done))
+            checked = exact | ~occupied           # the checks only in occupied boxes
+            settled = True
         errors = []
         for a in range(3):
             e, n_axis = (0.0, 0) if a in skip else _axis_error(lat, spec, grid, a, mpc, rng,
@@ -602,6 +616,10 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         if not any(grow) or new_total > max_nodes or rounds > 12:
             break
         n = new
+    if heights is not None and not settled:
+        exact = _settle(lat, pts, spec, grid, occupied, workers, kinks)
+        n_corrections += int(np.count_nonzero(pts.done))
+        checked = exact | ~occupied
     lat.exact_box = checked
     _check_boxes(lat, spec, grid, accuracy_m, mpc, workers)
     lat.inside_box = _inside_boxes(lat, spec)
@@ -881,18 +899,19 @@ def _stencil_nodes(lat, boxes):
     return out
 
 
-def _settle(lat, nodes, spec, grid, occupied, workers=1):
+def _settle(lat, nodes, spec, grid, occupied, workers=1, kinks=None):
     """The static exact boxes (_static_exact) of a lattice whose nodes are corrected
     only where the occupied boxes' stencils need them; corrects those nodes.
 
-    A node not yet corrected counts as ok in the choice of the stencils
-    (_Nodes.ok); the nodes of the chosen stencils of the occupied boxes that are
-    not exact are then corrected.  When all of them succeed, each occupied box has
-    the stencil it gets with every node corrected: the stencils tried before it
-    fail on a kink or a node known to have failed, whatever the nodes not
-    corrected; otherwise (a new node failed) the choice is made again.  Returns
-    the static exact boxes; sets ``lat.off``."""
-    kinks = _Kinks(lat, spec)
+    A node not yet corrected counts as ok in the choice of the stencils when both
+    photos see it (_Nodes.ok: the others fail for sure); the nodes of the chosen
+    stencils of the occupied boxes that are not exact are then corrected.  When
+    all of them succeed, each occupied box has the stencil it gets with every node
+    corrected: the stencils tried before it fail on a kink or a node known to
+    fail, whatever the nodes not corrected; otherwise (a new node failed) the
+    choice is made again.  Returns the static exact boxes; sets ``lat.off``.
+    ``kinks``: the lattice's _Kinks when already made."""
+    kinks = _Kinks(lat, spec) if kinks is None else kinks
     while True:
         exact = _static_exact(lat, spec, grid, nodes.ok(), kinks)
         need = _stencil_nodes(lat, occupied & ~exact) & ~nodes.done

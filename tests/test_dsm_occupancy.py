@@ -369,3 +369,28 @@ def test_a_cell_in_an_unoccupied_box_is_corrected_exactly(tmp_path, pair, monkey
     assert lied["cells_exact"] >= true["cells_exact"] + 0.8 * high.sum()
     assert lied["lattice_occupied_boxes"] < true["lattice_occupied_boxes"]
     assert lied["CELLS_CORRECTED"] == true["CELLS_CORRECTED"]
+
+
+def test_the_halo_bound_covers_every_cell(tmp_path, pair):
+    """The block runner's halo follows Lattice.max_shift_cells: with a summary that
+    holds heights in one tile only (the model's centre, where the horizontal shift
+    is least), few nodes are corrected, and the bound must still reach the shift of
+    the raster's cells (exact corrections of all of them), with the halo's margin."""
+    a = _terrain(160, 120)
+    path = _write(tmp_path / "t.tif", a, "EPSG:32633", 1000.0)
+    spec, grid, summary = _lattices(pair, path)
+    lo = np.full_like(summary.tile_min, np.nan)
+    hi = np.full_like(summary.tile_max, np.nan)
+    lo[3, 4], hi[3, 4] = summary.tile_min[3, 4], summary.tile_max[3, 4]
+    one = heights.HeightSummary(summary.tile, summary.width, summary.height, lo, hi, 256)
+    lat = lattice.build_lattice(spec, grid, summary.h_min, summary.h_max, 1e-4,
+                                n_cells=a.size / 0.05, heights=one)
+    assert lat.occupied.sum() < 0.02 * lat.occupied.size
+    jj, ii = np.nonzero(np.isfinite(a))
+    ok, _, ex = cells.exact_corrections(spec, grid, ii, jj, a[jj, ii])
+    cell_max = np.abs(ex[:2, ok]).max()
+    nodes = np.abs(lat.values[:2])
+    # the halo is ceil(1.5 · max_shift_cells) + 3 cells (run.py): the nodes alone
+    # would not cover the cells' shift with that margin, the bound does
+    assert 1.5 * np.nanmax(nodes) < cell_max
+    assert 1.5 * lat.max_shift_cells() >= cell_max

@@ -131,16 +131,20 @@ class Lattice:
         self.occupied = None
         #: exact corrections made to build the lattice (nodes and checks)
         self.n_corrections = 0
+        #: a lower bound of max_shift_cells (cells) known otherwise (build_lattice:
+        #: the coarse pass's, when the lattice corrects only some of its nodes)
+        self.shift_floor_cells = 0.0
 
     @property
     def n_nodes(self):
         return self.i_nodes.size * self.j_nodes.size * self.h_nodes.size
 
     def max_shift_cells(self):
-        """Largest |di|, |dj| at the nodes (cells); 0 when no node was corrected."""
+        """Largest |di|, |dj| at the nodes (cells), and at least ``shift_floor_cells``;
+        0 when no node was corrected."""
         s = np.abs(self.values[:2])
         s = s[np.isfinite(s)]
-        return float(s.max()) if s.size else 0.0
+        return max(float(s.max()) if s.size else 0.0, self.shift_floor_cells)
 
     @staticmethod
     def _locate(x, nodes):
@@ -518,6 +522,7 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
     coarse = [np.linspace(lo_i, hi_i, n[0] + 1), np.linspace(lo_j, hi_j, n[1] + 1),
               np.array([h_min, h_max])]
     values, _ = _node_values(spec, grid, *coarse, workers=workers)
+    coarse_values = values
     n_corrections = int(np.prod(values.shape[1:]))
     if accuracy_m <= 0:
         lat = Lattice(*coarse, values)
@@ -625,6 +630,10 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
     lat.inside_box = _inside_boxes(lat, spec)
     if heights is not None:
         lat.occupied = occupied
+        # the block runner's halo follows the largest shift: the nodes corrected
+        # need not span the raster (none when every occupied box is exact), the
+        # coarse pass does (its extent and height range)
+        lat.shift_floor_cells = Lattice(*coarse, coarse_values).max_shift_cells()
     lat.n_corrections = n_corrections + lat.n_checks
     return lat
 

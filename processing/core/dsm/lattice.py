@@ -33,8 +33,8 @@ a bound that was checked against exact correction:
    that lands there anyway is corrected by itself: only slower), their nodes are
    not corrected unless an occupied box's stencil needs them (:func:`_settle`),
    and the checks of 1. and 2. and the refinement's decisions concern the
-   occupied boxes only.  The occupied boxes get the stencils, the node values
-   and the checks the full lattice of the same nodes gives them.
+   occupied boxes only.  An occupied box gets the stencil, the node values and
+   the centre check the full lattice of the same nodes gives it (_settle).
 
 Errors are measured in metres: the largest of |Δd_east|, |Δd_north|, |Δd_up|,
 |Δdh| and the horizontal shift |Δdi|, |Δdj| times the cell size.

@@ -344,7 +344,12 @@ def test_a_cell_in_an_unoccupied_box_is_corrected_exactly(tmp_path, pair, monkey
     a = _terrain(160, 120)
     src = _write(tmp_path / "in.tif", a, "EPSG:32633", 1000.0)
     kw = dict(mode="serial", cells_per_node=0.05)
-    true = run.correct_dsm(src, tmp_path / "true.tif", _spec(pair), **kw)
+    said = []
+    true = run.correct_dsm(src, tmp_path / "true.tif", _spec(pair), log=said.append, **kw)
+    # the log says how many of the occupied boxes are interpolated
+    n_interp = true["lattice_occupied_boxes"] - true["lattice_exact_boxes"]
+    assert any(f"{n_interp} of {true['lattice_occupied_boxes']} occupied boxes interpolated"
+               in line for line in said), said
     exact = run.correct_dsm(src, tmp_path / "exact.tif", _spec(pair), accuracy_m=0.0,
                             mode="serial")
     real = heights.summarize_band

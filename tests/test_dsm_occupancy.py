@@ -326,15 +326,22 @@ def test_exact_node_corrections_drop(tmp_path, pair, monkeypatch):
     assert corrected[need].all()
     assert corrected.sum() < 0.6 * np.isfinite(full.values[0]).sum()
     # where both corrected a node, the same values (to the rounding of the
-    # corrector's chunks: 2e-12 cells seen); image coordinates at every node
+    # corrector's chunks: 2e-12 cells seen); image coordinates at every node any
+    # stencil of an occupied box may use, and only there
     both = corrected & np.all(np.isfinite(full.values[:nf]), axis=0)
     assert np.abs(occ.values[:, both] - full.values[:, both]).max() < 1e-10
-    assert np.array_equal(occ.values[nf:], full.values[nf:], equal_nan=True)
+    reach = lattice._reach(occ, occ.occupied)
+    assert 0.2 * reach.size < reach.sum() < 0.8 * reach.size
+    assert np.array_equal(occ.values[nf:, reach], full.values[nf:, reach], equal_nan=True)
+    assert np.isnan(occ.values[nf:, ~reach]).all()
     # the occupied boxes are as the full lattice has them (exact or not, stencils)
     o = occ.occupied
     assert np.array_equal(occ.exact_box[o], full.exact_box[o])
     assert np.array_equal(occ.off[0][o & ~occ.exact_box], full.off[0][o & ~occ.exact_box])
     assert np.array_equal(occ.off[1][o & ~occ.exact_box], full.off[1][o & ~occ.exact_box])
+    assert np.array_equal(occ.inside_box[o & ~occ.exact_box],
+                          full.inside_box[o & ~occ.exact_box])
+    assert occ.inside_box[o & ~occ.exact_box].mean() > 0.3
 
 
 def test_a_cell_in_an_unoccupied_box_is_corrected_exactly(tmp_path, pair, monkeypatch):

@@ -407,25 +407,29 @@ def _node_values(spec, grid, i_nodes, j_nodes, h_nodes, shift=None, workers=1):
 
 class _Nodes:
     """The nodes of one lattice: their values (as :func:`_node_values`), the image
-    coordinates of all of them at once (a straight back-projection: cheap), the
-    exact corrections only where asked (:meth:`correct`; NaN elsewhere)."""
+    coordinates of all of them (``reach``: of those only) at once (a straight
+    back-projection: cheap), the exact corrections only where asked
+    (:meth:`correct`; NaN elsewhere)."""
 
-    def __init__(self, spec, grid, i_nodes, j_nodes, h_nodes, shift=None):
+    def __init__(self, spec, grid, i_nodes, j_nodes, h_nodes, shift=None, reach=None):
         kk, jj, ii = np.meshgrid(h_nodes, j_nodes, i_nodes, indexing="ij")
         if shift is not None:
             kk = kk - shift[None]
+        shape = kk.shape
         self.spec, self.grid = spec, grid
-        self.ii, self.jj, self.kk = ii.ravel(), jj.ravel(), kk.ravel()
+        self.index = (np.arange(kk.size) if reach is None
+                      else np.flatnonzero(reach))        # the nodes of the arrays below
+        self.ii, self.jj, self.kk = (x.reshape(-1)[self.index] for x in (ii, jj, kk))
         self.ecef = grid.to_ecef(self.ii, self.jj, self.kk)
         nf = len(cells.FIELDS)
-        shape = (len(h_nodes), len(j_nodes), len(i_nodes))
-        values = np.full((nf + len(IMAGE_FIELDS), self.ii.size), np.nan)
+        values = np.full((nf + len(IMAGE_FIELDS), kk.size), np.nan)
         images = cells.image_points(spec, self.ecef)
         (x1, y1), (x2, y2) = images
-        values[nf:] = np.stack([x1, y1, x2, y2])
+        values[nf:, self.index] = np.stack([x1, y1, x2, y2])
         self.values = values.reshape((values.shape[0],) + shape)
         #: the nodes both photos see: the others the corrector rejects (cells._exact)
-        self.seen = cells.seen_in_images(spec, images).reshape(shape)
+        self.seen = np.zeros(shape, bool)
+        self.seen.reshape(-1)[self.index] = cells.seen_in_images(spec, images)
         #: the nodes corrected so far
         self.done = np.zeros(shape, bool)
 
@@ -433,14 +437,15 @@ class _Nodes:
         """Correct the nodes ``need`` (bool, node shape; None: all) not yet done;
         returns how many were corrected now."""
         todo = ~self.done if need is None else need & ~self.done
-        sel = np.flatnonzero(todo)
+        # (positions in self.index: need lies within the reach)
+        sel = np.flatnonzero(todo.reshape(-1)[self.index])
         if sel.size:
             _, _, ex = cells.exact_corrections(self.spec, self.grid, self.ii[sel],
                                                self.jj[sel], self.kk[sel], self.ecef[sel],
                                                workers)
             flat = self.values.reshape(self.values.shape[0], -1)
-            flat[:len(cells.FIELDS), sel] = ex
-            self.done.reshape(-1)[sel] = True
+            flat[:len(cells.FIELDS), self.index[sel]] = ex
+            self.done.reshape(-1)[self.index[sel]] = True
         return int(sel.size)
 
     def ok(self):
@@ -573,9 +578,12 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
             seen = _complete(lat)
             checked = exact
         else:
-            pts = _Nodes(spec, grid, *nodes, shift)
-            lat = Lattice(nodes[0], nodes[1], nodes[2], pts.values, h_order, shift)
+            lat = Lattice(nodes[0], nodes[1], nodes[2], None, h_order, shift)
             occupied = _occupied(lat, heights)
+            # the nodes any stencil of an occupied box may use: only they are
+            # back-projected (the other nodes serve no cell)
+            pts = _Nodes(spec, grid, *nodes, shift, _reach(lat, occupied))
+            lat.values = pts.values
             kinks = _Kinks(lat, spec)
             # the kink test on the nodes both photos see (the others fail for sure)
             # decides on halving the boxes before any node is corrected
@@ -627,7 +635,8 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         checked = exact | ~occupied
     lat.exact_box = checked
     _check_boxes(lat, spec, grid, accuracy_m, mpc, workers)
-    lat.inside_box = _inside_boxes(lat, spec)
+    with np.errstate(invalid="ignore"):    # (boxes beyond the reach: no image point)
+        lat.inside_box = _inside_boxes(lat, spec)
     if heights is not None:
         lat.occupied = occupied
         # the block runner's halo follows the largest shift: the nodes corrected
@@ -885,6 +894,16 @@ def _dilate(boxes, axis, m, n_nodes, offset):
     c = np.pad(c, pad)
     k_hi = np.maximum(k_hi, k_lo)
     return (np.take(c, k_hi, axis=axis) - np.take(c, k_lo, axis=axis)) > 0
+
+
+def _reach(lat, boxes):
+    """The nodes (bool, nz × ny × nx) of all the stencils the boxes ``boxes`` may take
+    (every offset of :meth:`Lattice.offsets`; centred along h)."""
+    nz, ny, nx = (a.size for a in (lat.h_nodes, lat.j_nodes, lat.i_nodes))
+    oi, oj, oh = lat.orders
+    d = _dilate(boxes, 0, oh, nz, None)
+    d = np.logical_or.reduce([_dilate(d, 1, oj, ny, o) for o in range(max(oj - 1, 1))])
+    return np.logical_or.reduce([_dilate(d, 2, oi, nx, o) for o in range(max(oi - 1, 1))])
 
 
 def _stencil_nodes(lat, boxes):

@@ -587,7 +587,7 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
             kinks = _Kinks(lat, spec)
             # the kink test on the nodes both photos see (the others fail for sure)
             # decides on halving the boxes before any node is corrected
-            exact = _static_exact(lat, spec, grid, pts.seen, kinks)
+            exact = _static_exact(lat, spec, grid, pts.seen, kinks, occupied)
             seen = _complete(lat, pts.seen) & occupied
             settled = False
         # boxes too big for the kink test (their radius range is wide) are exact:
@@ -747,39 +747,67 @@ class _Kinks:
             pp = cam.principal_point_mm
             r = np.hypot(x - pp[0], y - pp[1])
             r = np.where(np.isfinite(r), r, -1e9)
-            self.fields.append((_Reduction(lat, np.where(r >= 0, r, np.inf), np.minimum),
-                                _Reduction(lat, r, np.maximum), radii))
+            r_lo = np.where(r >= 0, r, np.inf)
+            self.fields.append((_Reduction(lat, r_lo, np.minimum),
+                                _Reduction(lat, r, np.maximum), radii, r_lo.reshape(-1),
+                                r.reshape(-1)))
         self.combos = lat.offsets() if self.fields else [(None, None)]
         self._free = {}
 
+    @staticmethod
+    def _clear(rmin, rmax, radii):
+        # the radius is nearly linear over a stencil away from the principal point
+        margin = 0.05 * (rmax - rmin) + 0.01
+        lo = rmin - margin
+        hi = rmax + margin
+        # a table radius in [lo, hi]: the count of radii below hi exceeds those below lo
+        return ~(np.searchsorted(radii, hi, side="right")
+                 > np.searchsorted(radii, lo, side="left"))
+
     def free(self, n):
+        """The boxes (as exact_box) that stencil offset n keeps clear of the kinks."""
         if not self.fields:
             return None
         if n not in self._free:
             o = self.combos[n]
             ok = None
-            for r_lo, r_hi, radii in self.fields:
-                rmin, rmax = r_lo(o), r_hi(o)
-                # the radius is nearly linear over a stencil away from the principal point
-                margin = 0.05 * (rmax - rmin) + 0.01
-                lo = rmin - margin
-                hi = rmax + margin
-                # a table radius in [lo, hi]: the count of radii below hi exceeds those
-                # below lo
-                clear = ~(np.searchsorted(radii, hi, side="right")
-                          > np.searchsorted(radii, lo, side="left"))
+            for r_lo, r_hi, radii, _, _ in self.fields:
+                clear = self._clear(r_lo(o), r_hi(o), radii)
                 ok = clear if ok is None else ok & clear
             self._free[n] = ok
         return self._free[n]
 
+    def free_at(self, index):
+        """:meth:`free` of a few boxes from their stencils' flat node indices
+        (boxes × stencil nodes, :func:`_stencil_index`)."""
+        ok = np.ones(index.shape[0], bool)
+        for _, _, radii, r_lo, r_hi in self.fields:
+            ok &= self._clear(r_lo[index].min(axis=1), r_hi[index].max(axis=1), radii)
+        return ok
 
-def _static_exact(lat, spec, grid, nodes_ok=None, kinks=None):
+
+def _stencil_index(lat, boxes, offset):
+    """The flat node indices (len(boxes), stencil nodes) of the stencils of offsets
+    ``offset`` (i, j; centred along h) of the boxes ``boxes`` (flat indices)."""
+    nz, ny, nx = (a.size for a in (lat.h_nodes, lat.j_nodes, lat.i_nodes))
+    oi, oj, oh = lat.orders
+    k, b, a = np.unravel_index(boxes, (nz - 1, ny - 1, nx - 1))
+    k0 = Lattice.stencil_start(k, oh, nz)[:, None, None, None] + np.arange(oh)[:, None, None]
+    b0 = Lattice.stencil_start(b, oj, ny, offset[1])[:, None, None, None] \
+        + np.arange(oj)[:, None]
+    a0 = Lattice.stencil_start(a, oi, nx, offset[0])[:, None, None, None] + np.arange(oi)
+    return ((k0 * ny + b0) * nx + a0).reshape(len(boxes), -1)
+
+
+def _static_exact(lat, spec, grid, nodes_ok=None, kinks=None, boxes=None):
     """The boxes that are exact whatever the check: every stencil (offsets
     :meth:`Lattice.offsets`, the centred one first) has a node missing or may be
     crossed by a kink of a radial distortion table (module docstring, 2.).  Sets
     ``lat.off`` to the first stencil of each box that is clear of both.
     ``nodes_ok``: the node validity (default: the node's correction is finite);
-    ``kinks``: the lattice's :class:`_Kinks` when already made."""
+    ``kinks``: the lattice's :class:`_Kinks` when already made; ``boxes``: the
+    boxes that matter (as exact_box; None: all): the others not clear with the
+    centred stencil are exact, the stencils after it are tried box by box."""
     nf = len(cells.FIELDS)
     if nodes_ok is None:
         nodes_ok = np.all(np.isfinite(lat.values[:nf]), axis=0)
@@ -788,7 +816,17 @@ def _static_exact(lat, spec, grid, nodes_ok=None, kinks=None):
     combos = kinks.combos
     valid = _Reduction(lat, nodes_ok, np.logical_and)
     chosen = np.full(lat.exact_box.shape, -1, np.int16)
+    flat_ok = nodes_ok.reshape(-1)
     for n, o in enumerate(combos):
+        if n and boxes is not None:
+            # the few boxes left: their stencils gathered (the same reductions)
+            left = np.flatnonzero((boxes & (chosen < 0)).reshape(-1))
+            if not left.size:
+                break
+            index = _stencil_index(lat, left, o)
+            ok = flat_ok[index].all(axis=1) & kinks.free_at(index)
+            chosen.reshape(-1)[left[ok]] = n
+            continue
         ok = valid(o)
         free = kinks.free(n)
         if free is not None:
@@ -941,7 +979,7 @@ def _settle(lat, nodes, spec, grid, occupied, workers=1, kinks=None):
     ``kinks``: the lattice's _Kinks when already made."""
     kinks = _Kinks(lat, spec) if kinks is None else kinks
     while True:
-        exact = _static_exact(lat, spec, grid, nodes.ok(), kinks)
+        exact = _static_exact(lat, spec, grid, nodes.ok(), kinks, occupied)
         need = _stencil_nodes(lat, occupied & ~exact) & ~nodes.done
         if not np.any(need):
             return exact

@@ -334,8 +334,10 @@ def test_exact_node_corrections_drop(tmp_path, pair, monkeypatch):
     assert 0.2 * reach.size < reach.sum() < 0.8 * reach.size
     assert np.array_equal(occ.values[nf:, reach], full.values[nf:, reach], equal_nan=True)
     assert np.isnan(occ.values[nf:, ~reach]).all()
-    # the occupied boxes are as the full lattice has them (exact or not, stencils)
+    # the occupied boxes are as the full lattice has them (exact or not, stencils;
+    # some off centre: next to a kink)
     o = occ.occupied
+    assert np.count_nonzero(o & ~occ.exact_box & ((occ.off[0] != 1) | (occ.off[1] != 1))) > 50
     assert np.array_equal(occ.exact_box[o], full.exact_box[o])
     assert np.array_equal(occ.off[0][o & ~occ.exact_box], full.off[0][o & ~occ.exact_box])
     assert np.array_equal(occ.off[1][o & ~occ.exact_box], full.off[1][o & ~occ.exact_box])

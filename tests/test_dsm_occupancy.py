@@ -28,9 +28,9 @@ def pair():
     return res["photos"]["L"], res["photos"]["R"], res["camera"]
 
 
-def _spec(pair):
+def _spec(pair, **kw):
     left, right, cam = pair
-    return cells.CorrectionSpec(left, right, cam, cam)
+    return cells.CorrectionSpec(left, right, cam, cam, **kw)
 
 
 def _terrain(w, h):
@@ -237,13 +237,13 @@ def test_stencil_nodes_against_brute_force(tmp_path, pair):
     assert np.array_equal(got, want)
 
 
-def _three_runs(tmp_path, pair, monkeypatch, src, cells_per_node):
+def _three_runs(tmp_path, pair, monkeypatch, src, cells_per_node, **spec):
     """correct_dsm of ``src`` with the occupancy lattice, the full lattice (no
     height summary) and ACCURACY = 0: their results and rasters."""
     kw = dict(mode="serial", cells_per_node=cells_per_node)
-    occ = run.correct_dsm(src, tmp_path / "occ.tif", _spec(pair), **kw)
-    exact = run.correct_dsm(src, tmp_path / "exact.tif", _spec(pair), accuracy_m=0.0,
-                            mode="serial")
+    occ = run.correct_dsm(src, tmp_path / "occ.tif", _spec(pair, **spec), **kw)
+    exact = run.correct_dsm(src, tmp_path / "exact.tif", _spec(pair, **spec),
+                            accuracy_m=0.0, mode="serial")
 
     def full_lattice(*args, **kw):
         kw["heights"] = None
@@ -251,7 +251,7 @@ def _three_runs(tmp_path, pair, monkeypatch, src, cells_per_node):
 
     with monkeypatch.context() as m:
         m.setattr(run, "build_lattice", full_lattice)
-        full = run.correct_dsm(src, tmp_path / "full.tif", _spec(pair), **kw)
+        full = run.correct_dsm(src, tmp_path / "full.tif", _spec(pair, **spec), **kw)
     rasters = [_read(tmp_path / n) for n in ("occ.tif", "full.tif", "exact.tif")]
     return occ, full, exact, rasters
 
@@ -281,6 +281,22 @@ def test_occupancy_gives_the_full_lattice_raster(tmp_path, pair, monkeypatch, cr
     assert occ["lattice_checks"] < 0.5 * full["lattice_checks"]
     assert occ["lattice_corrections"] < 0.6 * full["lattice_corrections"]
     assert 0 < occ["ACCURACY_CHECKED"] <= 1e-4
+
+
+def test_closed_form_model_without_table_levels(tmp_path, pair, monkeypatch):
+    """A closed-form refraction model: no ray-trace table, so s = h and the lattice's
+    levels span the raster's range, cubic along h."""
+    a = _terrain(160, 120)
+    src = _write(tmp_path / "in.tif", a, "EPSG:32633", 1000.0)
+    occ, full, _, (o, f, e) = _three_runs(tmp_path, pair, monkeypatch, src, 0.13,
+                                          model_name="saastamoinen")
+    assert occ["lattice_nodes"] == full["lattice_nodes"]
+    assert occ["lattice_nodes"][2] < 10                 # levels of ~450 m, not 100 m
+    assert np.nanmax(np.abs(o - f)) <= 1e-9
+    assert np.nanmax(np.abs(o - e)) <= 1e-4
+    assert occ["cells_interpolated"] > 0.6 * occ["CELLS_CORRECTED"]
+    assert occ["lattice_occupied_boxes"] < 0.8 * occ["lattice_boxes"]
+    assert occ["lattice_corrections"] < 0.8 * full["lattice_corrections"]
 
 
 def test_refinement_decides_on_occupied_boxes(tmp_path, pair, monkeypatch):

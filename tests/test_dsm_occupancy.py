@@ -103,6 +103,7 @@ SUMMARY_CASES = [
     (("TILED=YES", "BLOCKXSIZE=16", "BLOCKYSIZE=16"), 32, 2000, NODATA),
     ((), 16, 700, None),                                            # NaN only
     (("TILED=YES", "BLOCKXSIZE=48", "BLOCKYSIZE=16"), 16, 5000, 0.0),
+    (("TILED=YES", "BLOCKXSIZE=80", "BLOCKYSIZE=112"), 32, 1500, NODATA),  # lcm ≫ window
 ]
 
 

@@ -117,10 +117,14 @@ def summarize_array(data, nodata=None, tile=None):
 
 def _window_side(block, tile, full, target):
     """A window side: a multiple of the tile and of the GDAL block side, about
-    ``target`` cells (the whole side when a block spans it)."""
+    ``target`` cells (the whole side when a block spans it; a multiple of the tile
+    only when both would make it much longer: GDAL's block cache then serves the
+    blocks two windows share)."""
     if block >= full:
         return full
     m = tile * block // math.gcd(tile, block)
+    if m > 2 * target:
+        m = tile
     return m * max(1, target // m)
 
 

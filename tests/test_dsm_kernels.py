@@ -236,11 +236,21 @@ def test_lattice_points_is_lattice_interpolate(tmp_path, spec, monkeypatch):
     got = kernels.interpolate(lat, gi, gj, h, fields)
     monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
     ref = lat.interpolate(gi, gj, h, fields)
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "1")
     fin = np.isfinite(ref)
     assert fin.mean() > 0.5
-    assert np.array_equal(np.isfinite(got), fin)
-    scale = np.nanmax(np.abs(ref), axis=1, keepdims=True)
-    assert np.nanmax(np.abs(got - ref) / scale) <= 1e-13
+    assert np.array_equal(got, ref, equal_nan=True)          # the same sums, bit for bit
+    # on node planes (where the lattice's own checks lie) too: once an ulp apart in s,
+    # a point went to the box below, whose stencil crossed a kink (10 mm off)
+    k = rng.integers(0, lat.h_nodes.size - 1, n)
+    on_i = lat.i_nodes[rng.integers(1, lat.i_nodes.size - 1, n)]
+    on_j = lat.j_nodes[rng.integers(1, lat.j_nodes.size - 1, n)]
+    s_nodes = lat.h_nodes[k]
+    hh = 2 * s_nodes - lat.to_s(on_i, on_j, s_nodes)             # s -> h, as _axis_error
+    got = kernels.interpolate(lat, on_i, on_j, hh, fields)
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
+    ref = lat.interpolate(on_i, on_j, hh, fields)
+    assert np.array_equal(got, ref, equal_nan=True)
 
 
 def test_sum_squares_is_fsum():

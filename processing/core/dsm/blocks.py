@@ -424,7 +424,8 @@ def _compute_block_compiled(job, window, index):
         pj, pi = np.divmod(pick, shape[1])
         mine = np.full((nf, pick.size), np.nan)         # (miss_after is not compared)
         mine[:nf - 1] = kernels.interpolate(job.lattice, pi + float(ec0), pj + float(er0),
-                                            flat_h[pick], range(nf - 1), _kernel_lattice(job))
+                                            flat_h[pick], range(nf - 1), _kernel_lattice(job),
+                                            lattice_order=False)
         diff = difference_m(mine, exc, grid.metres_per_cell())
         checked = float(diff[okc].max()) if np.any(okc) else 0.0
         if checked > job.accuracy_m or not okc.all():

@@ -102,15 +102,17 @@ def lattice_arrays(lat):
         has_shift=lat.shift is not None)
 
 
-def interpolate(lat, i, j, h, fields, arrays=None):
+def interpolate(lat, i, j, h, fields, arrays=None, lattice_order=True):
     """Lattice.interpolate through :func:`lattice_points`: (len(fields), N) at points
-    (i, j, h) (N,); ``arrays``: :func:`lattice_arrays` of ``lat`` when known."""
+    (i, j, h) (N,); ``arrays``: :func:`lattice_arrays` of ``lat`` when known;
+    ``lattice_order`` False: lattice.Window's order of sums (as the block runner's
+    numpy code)."""
     a = lattice_arrays(lat) if arrays is None else arrays
     i, j, h = (np.ascontiguousarray(np.ravel(x), float) for x in (i, j, h))
     out = np.full((len(fields), i.size), np.nan)
     lattice_points(i, j, h, a["values"], np.asarray(fields, np.int64), a["geo"], a["lows"],
                    a["highs"], a["nint"], a["orders"], a["off_i"], a["off_j"], a["has_off"],
-                   a["shift"], a["has_shift"], out)
+                   a["shift"], a["has_shift"], bool(lattice_order), out)
     return out
 
 
@@ -379,9 +381,13 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
 
 @_jit
 def lattice_points(gi, gj, h, values, fields, geo, lows, highs, nint, orders, off_i,
-                   off_j, has_off, shift, has_shift, out):
+                   off_j, has_off, shift, has_shift, lattice_order, out):
     """The lattice's interpolation at points (gi, gj, h) (N,) into out (len(fields),
-    N); NaN where a stencil node is NaN (as Lattice.interpolate)."""
+    N); NaN where a stencil node is NaN.  ``lattice_order``: the sums in the order
+    of Lattice.interpolate and Lattice.to_s (whose s, rounded the same, puts a
+    point on a node plane in the same box: the lattice's own checks lie on such
+    planes, and a box next to it may be an exact one whose stencil crosses a kink),
+    else in lattice.Window's (the block runner's checks)."""
     mi, mj, mh = orders[0], orders[1], orders[2]
     ni_off, nj_off = max(mi - 1, 1), max(mj - 1, 1)
     ci, cj = (mi - 1) // 2, (mj - 1) // 2
@@ -396,16 +402,34 @@ def lattice_points(gi, gj, h, values, fields, geo, lows, highs, nint, orders, of
                                            mj, nj_off)
         s = h[n]
         if has_shift:
-            s = h[n] + _shift_at(shift, first_a[ci, 0], w_a[ci, 0], first_b[cj, 0],
-                                 w_b[cj, 0], mi, mj)
+            a0, b0 = first_a[ci, 0], first_b[cj, 0]
+            if lattice_order:
+                for r in range(mj):
+                    for c in range(mi):
+                        s += shift[b0 + r, a0 + c] * (w_b[cj, 0, r] * w_a[ci, 0, c])
+            else:
+                s = h[n] + _shift_at(shift, a0, w_a[ci, 0], b0, w_b[cj, 0], mi, mj)
         a, b = box_a[0], box_b[0]
         k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
         oi = np.int64(off_i[k, b, a]) if has_off else ci
         oj = np.int64(off_j[k, b, a]) if has_off else cj
         k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
         _weights(tk - k0, mh, wk)
-        _interp(vflat, fields, out, n, first_a[oi, 0], w_a, oi, 0, first_b[oj, 0],
-                w_b, oj, 0, k0, wk, mi, mj, mh, ny, nx, acc)
+        if not lattice_order:
+            _interp(vflat, fields, out, n, first_a[oi, 0], w_a, oi, 0, first_b[oj, 0],
+                    w_b, oj, 0, k0, wk, mi, mj, mh, ny, nx, acc)
+            continue
+        a0, b0 = first_a[oi, 0], first_b[oj, 0]
+        for f in range(fields.size):
+            v = vflat[fields[f]]
+            total = 0.0
+            for q in range(mh):
+                for r in range(mj):
+                    w_qr = wk[q] * w_b[oj, 0, r]
+                    base = ((k0 + q) * ny + b0 + r) * nx + a0
+                    for c in range(mi):
+                        total += v[base + c] * (w_qr * w_a[oi, 0, c])
+            out[f, n] = total
 
 
 # ---- resampling (resample.py) ------------------------------------------------

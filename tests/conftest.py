@@ -25,6 +25,21 @@ def _register_package():
 
 
 _register_package()
+
+
+def _register_helpers():
+    """tests/dsm_testing.py as the module ``dsm_testing`` (what the DSM tests share)."""
+    if "dsm_testing" in sys.modules:
+        return
+    spec = importlib.util.spec_from_file_location(
+        "dsm_testing", os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                    "dsm_testing.py"))
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["dsm_testing"] = module
+    spec.loader.exec_module(module)
+
+
+_register_helpers()
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != ROOT]
 
 import pytest  # noqa: E402

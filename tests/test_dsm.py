@@ -17,31 +17,26 @@ height.
 """
 import os
 
+import dsm_testing
 import numpy as np
 import pytest
 from osgeo import gdal, osr
 
-from stereo_refraction.processing.core.dsm import blocks, cells, lattice, run
+from stereo_refraction.processing.core.dsm import blocks, lattice, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 from stereo_refraction.processing.core.geometry import geodesy
 from stereo_refraction.processing.core.physics import refraction
 from stereo_refraction.processing.core.simulation import dsm as sim_dsm
-from stereo_refraction.processing.core.simulation import simulate
 
-NODATA = -9999.0
-LON0, LAT0 = 13.4, 52.5
+NODATA, LON0, LAT0 = dsm_testing.NODATA, dsm_testing.LON0, dsm_testing.LAT0
 
 
 @pytest.fixture(scope="module")
 def pair():
-    res = simulate.simulate_pair("metric_camera", grid=3, center_lon=LON0, center_lat=LAT0,
-                                 tilt_deg=0.5)
-    return res["photos"]["L"], res["photos"]["R"], res["camera"]
+    return dsm_testing.metric_pair()
 
 
-def _spec(pair, **kw):
-    left, right, cam = pair
-    return cells.CorrectionSpec(left, right, cam, cam, **kw)
+_spec = dsm_testing.spec_of
 
 
 # grids: (name, crs, cell size in CRS units, offset of the patch from the model centre
@@ -99,19 +94,7 @@ def _holes(a):
     return a
 
 
-def _write(path, a, gt, crs, dtype=gdal.GDT_Float64, nodata=NODATA):
-    ds = gdal.GetDriverByName("GTiff").Create(str(path), a.shape[1], a.shape[0], 1, dtype)
-    ds.SetGeoTransform(gt)
-    srs = osr.SpatialReference()
-    srs.SetFromUserInput(crs)
-    ds.SetProjection(srs.ExportToWkt())
-    band = ds.GetRasterBand(1)
-    if nodata is not None:
-        band.SetNoDataValue(nodata)
-        a = np.where(np.isnan(a), nodata, a)
-    band.WriteArray(a)
-    ds = None
-    return str(path)
+_write = dsm_testing.write_tif
 
 
 def _read(path, band=1):
@@ -219,20 +202,11 @@ def _synthetic(tmp_path, pair, w=160, h=120, cell=1000.0, name="wide.tif", dtype
                nodata=NODATA, geographic=False):
     """A DSM (any surface will do: no truth needed) over the whole stereo model and
     beyond it, in UTM (``geographic``: in EPSG:4326, cells of about ``cell`` m)."""
-    if geographic:
-        crs = "EPSG:4326"
-        dlat = cell / 111000.0
-        dlon = dlat / np.cos(np.radians(LAT0))
-        gt = (LON0 - w / 2 * dlon, dlon, 0.0, LAT0 + h / 2 * dlat, 0.0, -dlat)
-    else:
-        crs = "EPSG:32633"
-        tr = geodesy.CrsTransform(crs)
-        x0, y0, _ = tr.from_geodetic(LON0, LAT0, 0.0)
-        gt = (float(x0) - w / 2 * cell, cell, 0.0, float(y0) + h / 2 * cell, 0.0, -cell)
     jj, ii = np.mgrid[0:h, 0:w]
     a = 1200.0 + 800.0 * np.sin(ii / 17.0) * np.cos(jj / 23.0) + 3.0 * ii
     a[50:55, 60:70] = np.nan
-    return _write(tmp_path / name, a, gt, crs, dtype, nodata), a
+    crs = "EPSG:4326" if geographic else "EPSG:32633"
+    return dsm_testing.write_dsm(tmp_path / name, a, crs, cell, nodata=nodata, dtype=dtype), a
 
 
 def test_lattice_agrees_with_exact_correction_everywhere(tmp_path, pair):

@@ -11,25 +11,21 @@ bands, on projected and geographic grids.
 """
 import types
 
+import dsm_testing
 import numpy as np
 import pytest
-from osgeo import gdal, osr
+from osgeo import gdal
 
 from stereo_refraction.processing.core.dsm import blocks, cells, kernels, lattice, resample, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 from stereo_refraction.processing.core.geometry import geodesy
-from stereo_refraction.processing.core.simulation import simulate
 
-LON0, LAT0 = 13.4, 52.5
-NODATA = -9999.0
+LON0, LAT0, NODATA = dsm_testing.LON0, dsm_testing.LAT0, dsm_testing.NODATA
 
 
 @pytest.fixture(scope="module")
 def spec():
-    res = simulate.simulate_pair("metric_camera", grid=3, center_lon=LON0, center_lat=LAT0,
-                                 tilt_deg=0.5)
-    cam = res["camera"]
-    return cells.CorrectionSpec(res["photos"]["L"], res["photos"]["R"], cam, cam)
+    return dsm_testing.spec_of(dsm_testing.metric_pair())
 
 
 def test_numba_is_there():
@@ -42,15 +38,6 @@ def test_numba_is_there():
 def _dsm(path, w, h, cell_m, geographic, dtype, nodata, holes=True):
     """A DSM over the stereo model and beyond it (cells outside the photos), sloped
     and curved, with nodata holes inside and on the edges."""
-    if geographic:
-        crs = "EPSG:4326"
-        dlat = cell_m / 111000.0
-        dlon = dlat / np.cos(np.radians(LAT0))
-        gt = (LON0 - w / 2 * dlon, dlon, 0.0, LAT0 + h / 2 * dlat, 0.0, -dlat)
-    else:
-        crs = "EPSG:32633"
-        x0, y0, _ = geodesy.CrsTransform(crs).from_geodetic(LON0, LAT0, 0.0)
-        gt = (float(x0) - w / 2 * cell_m, cell_m, 0.0, float(y0) + h / 2 * cell_m, 0.0, -cell_m)
     jj, ii = np.mgrid[0:h, 0:w]
     a = 1200.0 + 800.0 * np.sin(ii / 17.0) * np.cos(jj / 23.0) + 3.0 * ii
     if holes:
@@ -58,17 +45,8 @@ def _dsm(path, w, h, cell_m, geographic, dtype, nodata, holes=True):
         a[20, 30] = np.nan
         a[0, :9] = np.nan
         a[:, -1] = np.nan
-    ds = gdal.GetDriverByName("GTiff").Create(str(path), w, h, 1, dtype)
-    ds.SetGeoTransform(gt)
-    srs = osr.SpatialReference()
-    srs.SetFromUserInput(crs)
-    ds.SetProjection(srs.ExportToWkt())
-    band = ds.GetRasterBand(1)
-    if nodata is not None:
-        band.SetNoDataValue(nodata)
-    band.WriteArray(np.where(np.isnan(a), NODATA if nodata is not None else np.nan, a))
-    ds = None
-    return str(path)
+    crs = "EPSG:4326" if geographic else "EPSG:32633"
+    return dsm_testing.write_dsm(path, a, crs, cell_m, nodata=nodata, dtype=dtype)
 
 
 def _read(path):

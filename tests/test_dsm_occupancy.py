@@ -8,29 +8,23 @@ exact corrections; and a summary that lies (claims lower heights than the raster
 has) must cost time, never accuracy: a cell landing in a box taken for empty is
 corrected exactly.
 """
+import dsm_testing
 import numpy as np
 import pytest
-from osgeo import gdal, osr
+from osgeo import gdal
 
 from stereo_refraction.processing.core.dsm import cells, heights, lattice, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
-from stereo_refraction.processing.core.geometry import geodesy
-from stereo_refraction.processing.core.simulation import simulate
 
-NODATA = -9999.0
-LON0, LAT0 = 13.4, 52.5
+NODATA = dsm_testing.NODATA
 
 
 @pytest.fixture(scope="module")
 def pair():
-    res = simulate.simulate_pair("metric_camera", grid=3, center_lon=LON0, center_lat=LAT0,
-                                 tilt_deg=0.5)
-    return res["photos"]["L"], res["photos"]["R"], res["camera"]
+    return dsm_testing.metric_pair()
 
 
-def _spec(pair, **kw):
-    left, right, cam = pair
-    return cells.CorrectionSpec(left, right, cam, cam, **kw)
+_spec = dsm_testing.spec_of
 
 
 def _terrain(w, h):
@@ -46,30 +40,7 @@ def _terrain(w, h):
     return a
 
 
-def _write(path, a, crs, cell_m, options=(), nodata=NODATA, dtype=gdal.GDT_Float64):
-    """``a`` (NaN: nodata) as a GeoTIFF centred on the pair's model, cells of about
-    ``cell_m`` m (EPSG:4326: in degrees of that size)."""
-    h, w = a.shape
-    if crs == "EPSG:4326":
-        dlat = cell_m / 111000.0
-        dlon = dlat / np.cos(np.radians(LAT0))
-        gt = (LON0 - w / 2 * dlon, dlon, 0.0, LAT0 + h / 2 * dlat, 0.0, -dlat)
-    else:
-        x0, y0, _ = geodesy.CrsTransform(crs).from_geodetic(LON0, LAT0, 0.0)
-        gt = (float(x0) - w / 2 * cell_m, cell_m, 0.0, float(y0) + h / 2 * cell_m, 0.0,
-              -cell_m)
-    ds = gdal.GetDriverByName("GTiff").Create(str(path), w, h, 1, dtype, list(options))
-    ds.SetGeoTransform(gt)
-    srs = osr.SpatialReference()
-    srs.SetFromUserInput(crs)
-    ds.SetProjection(srs.ExportToWkt())
-    band = ds.GetRasterBand(1)
-    if nodata is not None:
-        band.SetNoDataValue(nodata)
-        a = np.where(np.isnan(a), nodata, a)
-    band.WriteArray(a)
-    ds = None
-    return str(path)
+_write = dsm_testing.write_dsm
 
 
 def _read(path):

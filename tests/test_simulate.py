@@ -346,21 +346,9 @@ def test_high_latitude_and_antimeridian():
 # ----------------------------------------------------------------------------- DEM
 
 def _geotiff(path, epsg, gt, values, nodata=None):
-    from osgeo import gdal, osr
+    import dsm_testing
 
-    drv = gdal.GetDriverByName("GTiff")
-    ds = drv.Create(str(path), values.shape[1], values.shape[0], 1, gdal.GDT_Float64)
-    ds.SetGeoTransform(gt)
-    srs = osr.SpatialReference()
-    srs.ImportFromEPSG(epsg)
-    ds.SetProjection(srs.ExportToWkt())
-    band = ds.GetRasterBand(1)
-    if nodata is not None:
-        band.SetNoDataValue(nodata)
-    band.WriteArray(values)
-    ds.FlushCache()
-    ds = None
-    return str(path)
+    return dsm_testing.write_tif(path, values, gt, f"EPSG:{epsg}", nodata=nodata)
 
 
 def test_dem_sampler_geographic_bilinear_nodata_outside(tmp_path):

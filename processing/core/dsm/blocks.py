@@ -143,6 +143,16 @@ def read_window(job, c0, r0, nc, nr):
 
 
 
+def _read_halo_window(job, window):
+    """The block ``window`` widened by the job's halo within the raster, (col0, row0,
+    col1, row1) (end exclusive), and its heights and valid mask (read_window)."""
+    c0, r0, nc, nr = window
+    h, grid = job.halo, job.grid
+    ec0, er0 = max(0, c0 - h), max(0, r0 - h)
+    ec1, er1 = min(grid.width, c0 + nc + h), min(grid.height, r0 + nr + h)
+    return (ec0, er0, ec1, er1), *read_window(job, ec0, er0, ec1 - ec0, er1 - er0)
+
+
 def _format_test(spec, img):
     """From interpolated image coordinates (4, N): +1 surely seen by both photos, −1
     surely not, 0 too close to a format edge to tell."""
@@ -285,9 +295,7 @@ def compute_block(job, window, index=0):
     c0, r0, nc, nr = window
     grid = job.grid
     h = job.halo
-    ec0, er0 = max(0, c0 - h), max(0, r0 - h)
-    ec1, er1 = min(grid.width, c0 + nc + h), min(grid.height, r0 + nr + h)
-    data, valid = read_window(job, ec0, er0, ec1 - ec0, er1 - er0)
+    (ec0, er0, ec1, er1), data, valid = _read_halo_window(job, window)
     jj, ii = np.nonzero(valid)
     inner = (ii >= c0 - ec0) & (ii < c0 - ec0 + nc) & (jj >= r0 - er0) & (jj < r0 - er0 + nr)
     rng = np.random.default_rng(index)
@@ -380,9 +388,7 @@ def _compute_block_compiled(job, window, index):
     c0, r0, nc, nr = window
     grid = job.grid
     h = job.halo
-    ec0, er0 = max(0, c0 - h), max(0, r0 - h)
-    ec1, er1 = min(grid.width, c0 + nc + h), min(grid.height, r0 + nr + h)
-    data, valid = read_window(job, ec0, er0, ec1 - ec0, er1 - er0)
+    (ec0, er0, ec1, er1), data, valid = _read_halo_window(job, window)
     shape = data.shape
     wc0, wr0 = c0 - ec0, r0 - er0
     inner = np.zeros(shape, bool)

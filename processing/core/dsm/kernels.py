@@ -445,6 +445,19 @@ def _rint(x):
 
 
 @_jit
+def _gradient(lo_ok, hi_ok, f_lo, f_n, f_hi):
+    """The derivative along an axis at a cell from its valid neighbours (resample._taylor):
+    central, one-sided, or 0."""
+    if lo_ok and hi_ok:
+        return 0.5 * (f_hi - f_lo)
+    if hi_ok:
+        return f_hi - f_n
+    if lo_ok:
+        return f_n - f_lo
+    return 0.0
+
+
+@_jit
 def _taylor(fields, nfield, valid, pi, pj, out):
     """resample._taylor at one point: fields[:nfield] into out; returns ok."""
     rows, cols = valid.shape
@@ -466,24 +479,8 @@ def _taylor(fields, nfield, valid, pi, pj, out):
     for f in range(nfield):
         fn = fields[f, nj, ni]
         v = fn
-        if vli and vhi:
-            g = 0.5 * (fields[f, nj, hi] - fields[f, nj, li])
-        elif vhi:
-            g = fields[f, nj, hi] - fn
-        elif vli:
-            g = fn - fields[f, nj, li]
-        else:
-            g = 0.0
-        v += g * oi
-        if vlj and vhj:
-            g = 0.5 * (fields[f, hj, ni] - fields[f, lj, ni])
-        elif vhj:
-            g = fields[f, hj, ni] - fn
-        elif vlj:
-            g = fn - fields[f, lj, ni]
-        else:
-            g = 0.0
-        v += g * oj
+        v += _gradient(vli, vhi, fields[f, nj, li], fn, fields[f, nj, hi]) * oi
+        v += _gradient(vlj, vhj, fields[f, lj, ni], fn, fields[f, hj, ni]) * oj
         out[f] = v
     return ok
 

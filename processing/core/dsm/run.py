@@ -7,6 +7,7 @@ them as they come.  A cancelled or failed run deletes the outputs it began.
 """
 import math
 import os
+import threading
 import uuid
 
 import numpy as np
@@ -113,6 +114,18 @@ def _delete(paths):
                 os.remove(p)
 
 
+def _prepare_model(spec):
+    """Build what the corrector will ask of the refraction model for the pair (the ray
+    trace's tables at the cameras' heights, cached by the model); a failure is left
+    for the corrector to report."""
+    try:
+        model = spec.options().model
+        for photo in (spec.left, spec.right):
+            model.evaluator(float(photo.h_m) - spec.geoid_undulation_m)
+    except Exception:       # noqa: BLE001 (reported where the corrector meets it)
+        pass
+
+
 def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
                 resampling="bilinear", corrections_path=None, mode="threads", workers=None,
                 scheduler=None, progress=None, cancelled=None, log=None,
@@ -149,6 +162,12 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         raise DsmError(f"INPUT: {exc}") from None
     # one pass over the input: the height range and where the heights are (the
     # lattice is built only where the raster has cells)
+    # the refraction model's tables of the two cameras (the ray trace: ~0.6 s) are
+    # built meanwhile, in a thread (the pass is GDAL decoding, which releases the GIL)
+    prepare = None if mode == "serial" else threading.Thread(
+        target=_prepare_model, args=(spec,), daemon=True)
+    if prepare is not None:
+        prepare.start()
     gdal.PushErrorHandler("CPLQuietErrorHandler")
     try:
         summary = heights.summarize_band(rb, nodata, cancelled=cancelled)
@@ -157,6 +176,8 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
                        f"{os.path.basename(str(input_path))}: {exc}") from None
     finally:
         gdal.PopErrorHandler()
+        if prepare is not None:
+            prepare.join()
     if summary is None:
         raise Cancelled("cancelled: no output was written")
     if not summary.n_valid:

@@ -99,7 +99,8 @@ def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
     # the lattice built compiled, the blocks by the numpy code
     monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
     monkeypatch.setattr(lattice, "kernels", types.SimpleNamespace(
-        enabled=lambda: True, interpolate=kernels.interpolate))
+        **{**{name: getattr(kernels, name) for name in kernels.__all__},
+           "enabled": lambda: True}))
     assert not kernels.enabled()
     b, bb, rb = _run(tmp_path, spec, src, "n", acc, resampling, bands)
     monkeypatch.undo()
@@ -279,3 +280,23 @@ def test_grid_fast_maps_compiled_are_the_numpy_ones(monkeypatch):
     assert np.array_equal(ok, ok_n) and np.array_equal(ok2, ok2_n)
     for a, b, m in ((lon, lon_n, ok), (lat, lat_n, ok), (ii, ii_n, ok2), (jj, jj_n, ok2)):
         assert np.array_equal(a[m], b[m])
+
+
+def test_inside_boxes_compiled_are_the_numpy_ones(tmp_path, spec, monkeypatch):
+    """lattice._inside_boxes (the boxes whose image points are proven inside both
+    formats) compiled, over the interpolated boxes only, against its numpy stencil
+    reductions: the same answer wherever cells are interpolated, and both kinds of
+    answer occur (the raster reaches beyond the photos)."""
+    src = _dsm(tmp_path / "in.tif", 330, 270, 350.0, False, gdal.GDT_Float64, NODATA,
+               holes=False)
+    ds = gdal.Open(src)
+    grid = RasterGrid(ds.GetGeoTransform(), ds.RasterXSize, ds.RasterYSize,
+                      ds.GetProjection())
+    lat = lattice.build_lattice(spec, grid, 300.0, 3000.0, 1e-4, n_cells=330 * 270 * 5)
+    got = lattice._inside_boxes(lat, spec)
+    monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
+    ref = lattice._inside_boxes(lat, spec)
+    used = ~lat.exact_box
+    assert np.array_equal(got[used], ref[used])
+    assert 0 < np.count_nonzero(got[used]) < np.count_nonzero(used)
+    assert not got[lat.exact_box].any()

@@ -31,7 +31,7 @@ except ImportError:            # optional: the numpy code serves
     numba = None
 
 __all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
-           "resample_window", "sum_squares", "interp2", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
+           "resample_window", "sum_squares", "interp2", "box_ranges", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
 INVALID, INTERPOLATED, EXACT, UNSEEN = 0, 1, 2, 3
@@ -715,3 +715,33 @@ def interp2(values, u0, du, v0, dv, nu, nv, u, v, out, ok):
                     row[f] += values[f, base + r * nu + c] * wu[c]
             for f in range(nf):
                 out[f, n] += row[f] * wv[r]
+
+
+@_jit
+def box_ranges(v, k, b, a, orders, off_i, off_j, has_off, vmin, vmax):
+    """Per box (k, b, a) (N,) the smallest and largest node value of ``v`` (nz, ny, nx)
+    over the box's stencil (lattice._stencil_reduce with the box's offsets, centred
+    along h) into vmin, vmax (N,); a NaN node gives −inf and +inf."""
+    nz, ny, nx = v.shape
+    mi, mj, mh = orders[0], orders[1], orders[2]
+    ci, cj = (mi - 1) // 2, (mj - 1) // 2
+    for n in range(k.size):
+        oi = np.int64(off_i[k[n], b[n], a[n]]) if has_off else ci
+        oj = np.int64(off_j[k[n], b[n], a[n]]) if has_off else cj
+        a0 = _start(a[n], mi, nx, oi)
+        b0 = _start(b[n], mj, ny, oj)
+        k0 = _start(k[n], mh, nz, (mh - 1) // 2)
+        lo = np.inf
+        hi = -np.inf
+        for q in range(mh):
+            for r in range(mj):
+                for c in range(mi):
+                    x = v[k0 + q, b0 + r, a0 + c]
+                    if np.isnan(x):
+                        lo = -np.inf
+                        hi = np.inf
+                    else:
+                        lo = min(lo, x)
+                        hi = max(hi, x)
+        vmin[n] = lo
+        vmax[n] = hi

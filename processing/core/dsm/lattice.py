@@ -672,17 +672,36 @@ def _inside_boxes(lat, spec):
     n = len(cells.FIELDS)
     lam = lat.lebesgue()
     out = np.ones(lat.exact_box.shape, bool)
+    compiled = kernels.enabled()
+    if compiled:
+        # only the boxes whose cells are interpolated use the answer (the others'
+        # stays False): their stencils' ranges, compiled
+        out[:] = False
+        boxes = tuple(np.ascontiguousarray(x, np.int64) for x in np.nonzero(~lat.exact_box))
+        arrays = kernels.lattice_arrays(lat)
+        inside = np.ones(boxes[0].size, bool)
     for f, cam, axis in ((n, spec.camera_left, 0), (n + 1, spec.camera_left, 1),
                          (n + 2, spec.camera_right, 0), (n + 3, spec.camera_right, 1)):
         v = lat.values[f]
         half = 0.5 * cam.format_mm[axis] - EDGE_MM
-        vmin = _stencil_reduce(np.where(np.isfinite(v), v, np.inf), lat, np.minimum, np.inf,
-                               "box")
-        vmax = _stencil_reduce(np.where(np.isfinite(v), v, -np.inf), lat, np.maximum,
-                               -np.inf, "box")
-        mid, rad = 0.5 * (vmin + vmax), 0.5 * lam * (vmax - vmin)
-        with np.errstate(invalid="ignore"):
-            out &= np.isfinite(mid + rad) & (mid + rad <= half) & (mid - rad >= -half)
+        if compiled:
+            vmin, vmax = np.empty(boxes[0].size), np.empty(boxes[0].size)
+            kernels.box_ranges(np.ascontiguousarray(v), *boxes, arrays["orders"],
+                               arrays["off_i"], arrays["off_j"], arrays["has_off"], vmin, vmax)
+        else:
+            vmin = _stencil_reduce(np.where(np.isfinite(v), v, np.inf), lat, np.minimum,
+                                   np.inf, "box")
+            vmax = _stencil_reduce(np.where(np.isfinite(v), v, -np.inf), lat, np.maximum,
+                                   -np.inf, "box")
+        with np.errstate(invalid="ignore"):         # (a NaN node: ±inf, never inside)
+            mid, rad = 0.5 * (vmin + vmax), 0.5 * lam * (vmax - vmin)
+            ok = np.isfinite(mid + rad) & (mid + rad <= half) & (mid - rad >= -half)
+        if compiled:
+            inside &= ok
+        else:
+            out &= ok
+    if compiled:
+        out[boxes] = inside
     return out
 
 

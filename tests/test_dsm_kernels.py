@@ -196,16 +196,21 @@ def test_resample_window_is_resample_py(nearest):
     assert extent[0] == pytest.approx(pi[okm].min()) and extent[3] == pytest.approx(pj[okm].max())
 
 
+def _lattice(tmp_path, spec, w, h, cell_m, cells_factor):
+    """The lattice built over a hole-free w × h DSM (heights 300 … 3000 m), with room
+    for cells_factor × its cells in nodes."""
+    ds = gdal.Open(_dsm(tmp_path / "in.tif", w, h, cell_m, False, gdal.GDT_Float64, NODATA,
+                        holes=False))
+    grid = RasterGrid(ds.GetGeoTransform(), ds.RasterXSize, ds.RasterYSize,
+                      ds.GetProjection())
+    return lattice.build_lattice(spec, grid, 300.0, 3000.0, 1e-4, n_cells=w * h * cells_factor)
+
+
 def test_lattice_points_is_lattice_interpolate(tmp_path, spec, monkeypatch):
     """kernels.interpolate against Lattice.interpolate's numpy code at random points
     of a built lattice (with its per-box stencil offsets and the ray-trace table's
     vertical shift)."""
-    src = _dsm(tmp_path / "in.tif", 200, 160, 600.0, False, gdal.GDT_Float64, NODATA,
-               holes=False)
-    ds = gdal.Open(src)
-    grid = RasterGrid(ds.GetGeoTransform(), ds.RasterXSize, ds.RasterYSize,
-                      ds.GetProjection())
-    lat = lattice.build_lattice(spec, grid, 300.0, 3000.0, 1e-4, n_cells=200 * 160 * 50)
+    lat = _lattice(tmp_path, spec, 200, 160, 600.0, 50)
     assert lat.off is not None and lat.shift is not None
     rng = np.random.default_rng(2)
     n = 3000
@@ -287,12 +292,7 @@ def test_inside_boxes_compiled_are_the_numpy_ones(tmp_path, spec, monkeypatch):
     formats) compiled, over the interpolated boxes only, against its numpy stencil
     reductions: the same answer wherever cells are interpolated, and both kinds of
     answer occur (the raster reaches beyond the photos)."""
-    src = _dsm(tmp_path / "in.tif", 330, 270, 350.0, False, gdal.GDT_Float64, NODATA,
-               holes=False)
-    ds = gdal.Open(src)
-    grid = RasterGrid(ds.GetGeoTransform(), ds.RasterXSize, ds.RasterYSize,
-                      ds.GetProjection())
-    lat = lattice.build_lattice(spec, grid, 300.0, 3000.0, 1e-4, n_cells=330 * 270 * 5)
+    lat = _lattice(tmp_path, spec, 330, 270, 350.0, 5)
     got = lattice._inside_boxes(lat, spec)
     monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
     ref = lattice._inside_boxes(lat, spec)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import cells, kernels, resample
+from . import cells, heights, kernels, resample
 from .lattice import EDGE_MM, IMAGE_FIELDS, difference_m
 
 __all__ = ["BLOCK", "Job", "windows", "compute_block", "run_blocks", "BlockTotals",
@@ -134,9 +134,7 @@ def read_window(job, c0, r0, nc, nr):
             x0, x1 = max(c0, a0), min(c0 + nc, a0 + t.shape[1])
             y0, y1 = max(r0, b0), min(r0 + nr, b0 + t.shape[0])
             data[y0 - r0:y1 - r0, x0 - c0:x1 - c0] = t[y0 - b0:y1 - b0, x0 - a0:x1 - a0]
-    valid = np.isfinite(data)
-    if job.nodata is not None and not np.isnan(job.nodata):
-        valid &= data != job.nodata
+    valid = heights.valid_cells(data, job.nodata)
     data[~valid] = np.nan
     return data, valid
 

@@ -23,6 +23,7 @@ import threading
 
 import numpy as np
 
+from . import kernels
 from ..geometry import geodesy
 
 __all__ = ["RasterGrid"]
@@ -190,8 +191,6 @@ class _Interp2:
 
     def __call__(self, u, v):
         """(values (nf, N), ok (N,)): ok False (values meaningless) outside the nodes."""
-        from . import kernels
-
         if kernels.enabled():                   # the same, compiled
             u = np.ascontiguousarray(np.ravel(u), float)
             v = np.ascontiguousarray(np.ravel(v), float)

@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-__all__ = ["HeightSummary", "summarize_array", "summarize_band", "tile_size", "MAX_TILES"]
+__all__ = ["HeightSummary", "summarize_array", "summarize_band", "tile_size", "valid_cells",
+           "MAX_TILES"]
 
 #: the summary has at most about this many tiles (8 bytes × 2 each)
 MAX_TILES = 1_000_000
@@ -76,8 +77,10 @@ class HeightSummary:
         return lo_b, hi_b
 
 
-def _valid(data, nodata):
-    """The valid cells of ``data`` (float64), as blocks.read_window tells them."""
+def valid_cells(data, nodata):
+    """The valid cells of ``data`` (heights, m): finite and not the band's ``nodata``
+    value (None: none).  The one definition, for this summary and the block runner
+    (blocks.read_window)."""
     valid = np.isfinite(data)
     if nodata is not None and not np.isnan(nodata):
         valid &= data != nodata
@@ -88,7 +91,7 @@ def _reduce(data, nodata, tile):
     """Per tile of a window whose first cell is a tile corner: (min, max, valid
     count); min/max NaN where the tile has no valid cell."""
     data = np.asarray(data, np.float64)
-    valid = _valid(data, nodata)
+    valid = valid_cells(data, nodata)
     nr, nc = data.shape
     tr, tc = -(-nr // tile), -(-nc // tile)
     out = []

@@ -110,6 +110,8 @@ def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
     assert ra["CELLS_REJECTED"] > 0 and ra["CELLS_NODATA"] > 0
     if acc > 0:
         assert ra["cells_interpolated"] > 0 and ra["cells_exact"] > 0
+        # cells across the distortion table's kinks, linearized (kinks.py)
+        assert ra["cells_linearized"] > 0
     if name == "saastamoinen":                   # the case is what it claims to be
         assert ra["lattice_nodes"][2] < 10
     assert np.array_equal(np.isnan(a), np.isnan(b))
@@ -118,7 +120,8 @@ def test_compiled_and_numpy_paths_agree(tmp_path, spec, monkeypatch, name):
         assert np.array_equal(np.isnan(ab), np.isnan(bb))
         assert np.nanmax(np.abs(ab - bb)) <= 1e-6          # float32 bands
     for key in ("CELLS_IN", "CELLS_CORRECTED", "CELLS_NODATA", "CELLS_REJECTED",
-                "cells_exact", "cells_interpolated", "reasons", "resampling_iterations"):
+                "cells_exact", "cells_interpolated", "cells_linearized", "reasons",
+                "resampling_iterations"):
         assert ra[key] == rb[key], key
     for key in ("RMS_D_UP", "MAX_D_UP", "MAX_D_HORIZONTAL", "ACCURACY_CHECKED"):
         assert ra[key] == pytest.approx(rb[key], rel=1e-9, abs=1e-12), key

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from osgeo import gdal
 
-from stereo_refraction.processing.core.dsm import cells, heights, lattice, run
+from stereo_refraction.processing.core.dsm import cells, heights, kinks, lattice, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 
 NODATA = dsm_testing.NODATA
@@ -300,7 +300,15 @@ def test_exact_node_corrections_drop(tmp_path, pair, monkeypatch):
         counts[-1] += np.size(i)
         return real(spec, grid, i, *args, **kw)
 
+    real_image = kinks._image_mode
+
+    def counting_image(spec, grid, xi, *args):
+        # the linearized lattice's corrections from image points (kinks.py)
+        counts[-1] += xi.shape[1]
+        return real_image(spec, grid, xi, *args)
+
     monkeypatch.setattr(lattice.cells, "exact_corrections", counting)
+    monkeypatch.setattr(kinks, "_image_mode", counting_image)
     lats = []
     for summ in (None, summary):
         counts.append(0)

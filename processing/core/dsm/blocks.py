@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import cells, heights, kernels, resample
+from . import cells, heights, kernels, kinks, resample
 from .lattice import EDGE_MM, IMAGE_FIELDS, difference_m
 
 __all__ = ["BLOCK", "Job", "windows", "compute_block", "run_blocks", "BlockTotals",
@@ -29,6 +29,11 @@ __all__ = ["BLOCK", "Job", "windows", "compute_block", "run_blocks", "BlockTotal
 BLOCK = 256
 #: real cells checked against exact correction per block (lattice mode)
 CHECK_CELLS = 16
+#: ... and of its cells interpolated through the linearized lattice (kinks.py)
+CHECK_KINK_CELLS = 8
+#: the state of a cell interpolated through the linearized lattice (kinks.py), beside
+#: kernels' INVALID / INTERPOLATED / EXACT / UNSEEN
+LINEARIZED = 4
 NOT_SEEN = cells.NOT_SEEN
 NO_RESAMPLING = "resampling: no valid cell around the corrected position"
 #: the rows of cells.FIELDS the output DSM needs (di, dj, dh)
@@ -167,7 +172,8 @@ def _format_test(spec, img):
 
 def _correct_cells(job, gi, gj, h, rng, inner):
     """Corrections (len(FIELDS), N) of valid cells; returns (values, ok, reasons,
-    stats) with stats = (exact cells, interpolated cells, largest check difference).
+    stats) with stats = (exact cells, interpolated cells, linearized cells (kinks.py),
+    largest check difference).
 
     Lattice cells (in boxes that are not exact) are interpolated, image coordinates
     included, which tell whether both photos see the cell; the other cells, and
@@ -177,7 +183,7 @@ def _correct_cells(job, gi, gj, h, rng, inner):
     values = np.full((nf, n), np.nan)
     reasons = Counter()
     if n == 0:
-        return values, np.zeros(0, bool), reasons, (0, 0, 0.0)
+        return values, np.zeros(0, bool), reasons, (0, 0, 0, 0.0)
     lat = job.lattice
     unseen = np.zeros(n, bool)
     checked = 0.0
@@ -189,6 +195,8 @@ def _correct_cells(job, gi, gj, h, rng, inner):
                           (gj - r0).astype(np.intp), (gi - c0).astype(np.intp), h)
         use = plan.usable
         interp = np.flatnonzero(use)
+    # the output DSM needs di, dj, dh; the others serve the CORRECTIONS bands
+    fill = list(range(nf)) if job.bands else list(DSM_ROWS)
     if interp.size:
         # the image coordinates only where a box is not surely inside both formats
         if lat.inside_box is not None:
@@ -202,23 +210,38 @@ def _correct_cells(job, gi, gj, h, rng, inner):
             use[near[test == 0]] = False
             use[near[test < 0]] = False
             interp = np.flatnonzero(use)
-        # the output DSM needs di, dj, dh; the others serve the CORRECTIONS bands
-        fill = list(range(nf)) if job.bands else list(DSM_ROWS)
         values[np.ix_(fill, interp)] = plan.interpolate(interp, fill)
+    lin = np.zeros(0, np.intp)
+    if job.accuracy_m > 0 and lat.kinks is not None:
+        # the cells of the boxes a distortion kink crosses: the linearized lattice
+        cand = np.flatnonzero(~use & ~unseen)
+        if cand.size:
+            kv = kinks.evaluate(lat.kinks, lat, job.spec, gi[cand], gj[cand], h[cand], fill)
+            got = np.all(np.isfinite(kv), axis=0)
+            lin = cand[got]
+            values[np.ix_(fill, lin)] = kv[:, got]
+            use[lin] = True
+    if interp.size or lin.size:
         # the bound on real cells: a sample of the block's interpolated cells
-        pool = interp[inner[interp]]
-        if pool.size:
-            pick = rng.choice(pool, min(CHECK_CELLS, pool.size), replace=False)
+        pick = _sample(rng, interp[inner[interp]], lin[inner[lin]])
+        if pick.size:
             okc, _, ex = cells.exact_corrections(job.spec, job.grid, gi[pick], gj[pick],
                                                  h[pick])
             mine = values[:, pick].copy()
-            mine[:nf - 1] = plan.interpolate(pick, range(nf - 1))
+            plain = ~np.isin(pick, lin)
+            if np.any(plain):
+                mine[:nf - 1, plain] = plan.interpolate(pick[plain], range(nf - 1))
+            if not plain.all():
+                p = pick[~plain]
+                mine[:nf - 1, ~plain] = kinks.evaluate(lat.kinks, lat, job.spec, gi[p], gj[p],
+                                                       h[p], range(nf - 1))
             diff = difference_m(mine, ex, job.grid.metres_per_cell())
             checked = float(diff[okc].max()) if np.any(okc) else 0.0
             if checked > job.accuracy_m or not okc.all():
                 use[:] = False                     # the block is corrected exactly
                 unseen[:] = False
                 interp = interp[:0]
+                lin = lin[:0]
                 checked = 0.0
     rest = np.flatnonzero(~use & ~unseen)
     ok = use.copy()
@@ -234,7 +257,18 @@ def _correct_cells(job, gi, gj, h, rng, inner):
     n_unseen = int(np.count_nonzero(unseen & inner))
     if n_unseen:
         reasons[NOT_SEEN.split(" (")[0]] += n_unseen
-    return values, ok, reasons, (n_exact, int(interp.size), checked)
+    return values, ok, reasons, (n_exact, int(interp.size), int(lin.size), checked)
+
+
+def _sample(rng, plain, linearized):
+    """The cells a block checks: CHECK_CELLS of its interpolated cells ``plain`` and
+    CHECK_KINK_CELLS of its linearized ones (kinks.py), drawn apart so that the few
+    linearized cells are always among them."""
+    picks = [np.zeros(0, np.intp)]
+    for pool, n in ((plain, CHECK_CELLS), (linearized, CHECK_KINK_CELLS)):
+        if pool.size:
+            picks.append(rng.choice(pool, min(n, pool.size), replace=False))
+    return np.concatenate(picks)
 
 
 def _spread(v, good, sel):
@@ -298,7 +332,7 @@ def compute_block(job, window, index=0):
     inner = (ii >= c0 - ec0) & (ii < c0 - ec0 + nc) & (jj >= r0 - er0) & (jj < r0 - er0 + nr)
     rng = np.random.default_rng(index)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        values, ok, reasons, (n_exact, n_interp, checked) = _correct_cells(
+        values, ok, reasons, (n_exact, n_interp, n_lin, checked) = _correct_cells(
             job, (ii + ec0).astype(float), (jj + er0).astype(float), data[jj, ii], rng, inner)
         shape = data.shape
         corrected = np.zeros(shape, bool)
@@ -351,8 +385,8 @@ def compute_block(job, window, index=0):
         "valid": n_valid, "nodata": nr * nc - n_valid,
         "corrected": int(np.count_nonzero(good)),
         "rejected": n_valid - int(np.count_nonzero(good)), "reasons": reasons,
-        "exact": n_exact, "interpolated": n_interp, "checked_m": checked,
-        "iterations": int(iterations),
+        "exact": n_exact, "interpolated": n_interp + n_lin, "linearized": n_lin,
+        "checked_m": checked, "iterations": int(iterations),
         # fsum: exactly rounded, so the same whatever numpy's SIMD path (alignment)
         "sum_d_up2": math.fsum((du * du).tolist()),
         "max_d_up": float(np.abs(du).max()) if du.size else 0.0,
@@ -395,6 +429,8 @@ def _compute_block_compiled(job, window, index):
     rows = list(DSM_ROWS) + (list(BAND_ROWS) if job.bands else [])
     planes = np.full((1 + len(rows),) + shape, np.nan)
     state = np.where(valid, kernels.EXACT, kernels.INVALID).astype(np.int8)
+    flat_state = state.reshape(-1)
+    flat_h = data.reshape(-1)
     reasons = Counter()
     checked = 0.0
     pick = np.zeros(0, np.intp)
@@ -406,13 +442,21 @@ def _compute_block_compiled(job, window, index):
             a["highs"], a["nint"], a["orders"], a["exact_box"], a["inside_box"],
             a["has_inside"], a["off_i"], a["off_j"], a["has_off"], a["shift"],
             a["has_shift"], a["half_mm"], EDGE_MM, planes[1:], state)
+        if job.lattice.kinks is not None:
+            # the cells of the boxes a distortion kink crosses: the linearized lattice
+            cand = np.flatnonzero(flat_state == kernels.EXACT)
+            if cand.size:
+                rj, ri = np.divmod(cand, shape[1])
+                kv = kinks.evaluate(job.lattice.kinks, job.lattice, job.spec, ri + float(ec0),
+                                    rj + float(er0), flat_h[cand], rows, a)
+                got = np.all(np.isfinite(kv), axis=0)
+                planes[1:].reshape(len(rows), -1)[:, cand[got]] = kv[:, got]
+                flat_state[cand[got]] = LINEARIZED
         # the bound on real cells: a sample of the block's interpolated cells
-        pool = np.flatnonzero((state == kernels.INTERPOLATED) & inner)
-        if pool.size:
-            rng = np.random.default_rng(index)
-            pick = rng.choice(pool, min(CHECK_CELLS, pool.size), replace=False)
-    flat_state = state.reshape(-1)
-    flat_h = data.reshape(-1)
+        pools = [np.flatnonzero((state == s) & inner).astype(np.intp)
+                 for s in (kernels.INTERPOLATED, LINEARIZED)]
+        if pools[0].size or pools[1].size:
+            pick = _sample(np.random.default_rng(index), *pools)
 
     def exact(sel):
         rj, ri = np.divmod(sel, shape[1])
@@ -427,14 +471,22 @@ def _compute_block_compiled(job, window, index):
         oke, why, ex = oke[:rest.size], why[:rest.size], ex[:, :rest.size]
         pj, pi = np.divmod(pick, shape[1])
         mine = np.full((nf, pick.size), np.nan)         # (miss_after is not compared)
-        mine[:nf - 1] = kernels.interpolate(job.lattice, pi + float(ec0), pj + float(er0),
-                                            flat_h[pick], range(nf - 1), _kernel_lattice(job),
-                                            lattice_order=False)
+        plain = flat_state[pick] == kernels.INTERPOLATED
+        if np.any(plain):
+            mine[:nf - 1, plain] = kernels.interpolate(
+                job.lattice, pi[plain] + float(ec0), pj[plain] + float(er0),
+                flat_h[pick[plain]], range(nf - 1), _kernel_lattice(job), lattice_order=False)
+        if not plain.all():
+            mine[:nf - 1, ~plain] = kinks.evaluate(
+                job.lattice.kinks, job.lattice, job.spec, pi[~plain] + float(ec0),
+                pj[~plain] + float(er0), flat_h[pick[~plain]], range(nf - 1),
+                _kernel_lattice(job))
         diff = difference_m(mine, exc, grid.metres_per_cell())
         checked = float(diff[okc].max()) if np.any(okc) else 0.0
         if checked > job.accuracy_m or not okc.all():
             # the block is corrected exactly: its interpolated and unseen cells too
             more = np.flatnonzero((flat_state == kernels.INTERPOLATED)
+                                  | (flat_state == LINEARIZED)
                                   | (flat_state == kernels.UNSEEN))
             okm, whym, exm = exact(more)
             rest = np.concatenate([rest, more])
@@ -443,11 +495,12 @@ def _compute_block_compiled(job, window, index):
             state[valid] = kernels.EXACT
             planes[1:] = np.nan
             checked = 0.0
-    n_interp = int(np.count_nonzero(flat_state == kernels.INTERPOLATED))
+    n_lin = int(np.count_nonzero(flat_state == LINEARIZED))
+    n_interp = int(np.count_nonzero(flat_state == kernels.INTERPOLATED)) + n_lin
     n_unseen = int(np.count_nonzero((state == kernels.UNSEEN) & inner))
     if n_unseen:
         reasons[NOT_SEEN.split(" (")[0]] += n_unseen
-    corrected = state == kernels.INTERPOLATED
+    corrected = (state == kernels.INTERPOLATED) | (state == LINEARIZED)
     n_exact = int(np.count_nonzero(oke))
     if rest.size:
         planes[1:].reshape(len(rows), -1)[:, rest] = ex[rows]
@@ -490,8 +543,8 @@ def _compute_block_compiled(job, window, index):
         "bands": bands.astype(np.float32) if job.bands else None,
         "valid": n_valid, "nodata": nr * nc - n_valid, "corrected": n_good,
         "rejected": n_valid - n_good, "reasons": reasons,
-        "exact": n_exact, "interpolated": n_interp, "checked_m": checked,
-        "iterations": int(iterations),
+        "exact": n_exact, "interpolated": n_interp, "linearized": n_lin,
+        "checked_m": checked, "iterations": int(iterations),
         "sum_d_up2": float(kernels.sum_squares(du)),
         "max_d_up": float(np.abs(du_good).max()) if du_good.size else 0.0,
         "max_d_h": float(horiz.max()) if horiz.size else 0.0,
@@ -514,7 +567,8 @@ class BlockTotals:
     def summary(self):
         parts = [self.parts[k] for k in sorted(self.parts)]
         total = {k: sum(p[k] for p in parts) for k in
-                 ("valid", "nodata", "corrected", "rejected", "exact", "interpolated")}
+                 ("valid", "nodata", "corrected", "rejected", "exact", "interpolated",
+                  "linearized")}
         reasons = Counter()
         for p in parts:
             reasons.update(p["reasons"])

@@ -30,7 +30,7 @@ try:
 except ImportError:            # optional: the numpy code serves
     numba = None
 
-__all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points",
+__all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points", "kink_points",
            "resample_window", "sum_squares", "interp2", "box_ranges", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
@@ -430,6 +430,87 @@ def lattice_points(gi, gj, h, values, fields, geo, lows, highs, nint, orders, of
                     for c in range(mi):
                         total += v[base + c] * (w_qr * w_a[oi, 0, c])
             out[f, n] = total
+
+
+@_jit
+def kink_points(gi, gj, h, values, node_index, fields, box, geo, nint, orders, off_i,
+                off_j, has_off, shift, has_shift, out):
+    """kinks.py's linearized lattice at points (gi, gj, h) (N,): the rows ``fields``
+    of ``values`` (M, rows: node-major) through ``node_index`` (node -> row of
+    values, −1: none) with the lattice's stencils in Lattice.interpolate's order of
+    sums (as :func:`lattice_points` with lattice_order) into out (len(fields), N),
+    left as it is (NaN) where the point's box is not in ``box``.  Nothing is
+    allocated per point (lattice_points' tables cost ~1 µs a point)."""
+    mi, mj, mh = orders[0], orders[1], orders[2]
+    ci, cj = (mi - 1) // 2, (mj - 1) // 2
+    wa, wb, wk = np.empty(mi), np.empty(mj), np.empty(mh)
+    ny, nx = nint[1] + 1, nint[0] + 1
+    cols = np.empty(mh * mj * mi, np.int64)
+    wts = np.empty(mh * mj * mi)
+    nf = fields.size
+    for n in range(gi.size):
+        ka, ta = _locate(gi[n], geo[0, 0], geo[0, 1], nint[0])
+        kb, tb = _locate(gj[n], geo[1, 0], geo[1, 1], nint[1])
+        s = h[n]
+        a0 = b0 = -1
+        if has_shift:
+            a0 = _start(ka, mi, nx, ci)
+            b0 = _start(kb, mj, ny, cj)
+            _weights(ta - a0, mi, wa)
+            _weights(tb - b0, mj, wb)
+            for r in range(mj):
+                for c in range(mi):
+                    s += shift[b0 + r, a0 + c] * (wb[r] * wa[c])
+        k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
+        if not box[k, kb, ka]:
+            continue
+        oi = np.int64(off_i[k, kb, ka]) if has_off else ci
+        oj = np.int64(off_j[k, kb, ka]) if has_off else cj
+        a1 = _start(ka, mi, nx, oi)
+        b1 = _start(kb, mj, ny, oj)
+        if not has_shift or a1 != a0:
+            _weights(ta - a1, mi, wa)
+        if not has_shift or b1 != b0:
+            _weights(tb - b1, mj, wb)
+        a0, b0 = a1, b1
+        k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
+        _weights(tk - k0, mh, wk)
+        m = 0
+        missing = False
+        for q in range(mh):
+            for r in range(mj):
+                w_qr = wk[q] * wb[r]
+                base = ((k0 + q) * ny + b0 + r) * nx + a0
+                for c in range(mi):
+                    col = node_index[base + c]
+                    missing = missing or col < 0
+                    cols[m] = col
+                    wts[m] = w_qr * wa[c]
+                    m += 1
+        if missing:
+            continue
+        # four fields at a time, each summed in stencil order: independent chains
+        # the processor overlaps (one field's sum is latency-bound)
+        for f0 in range(0, nf, 4):
+            g0 = fields[f0]
+            g1 = fields[min(f0 + 1, nf - 1)]
+            g2 = fields[min(f0 + 2, nf - 1)]
+            g3 = fields[min(f0 + 3, nf - 1)]
+            t0 = t1 = t2 = t3 = 0.0
+            for p in range(m):
+                row = cols[p]
+                w = wts[p]
+                t0 += values[row, g0] * w
+                t1 += values[row, g1] * w
+                t2 += values[row, g2] * w
+                t3 += values[row, g3] * w
+            out[f0, n] = t0
+            if f0 + 1 < nf:
+                out[f0 + 1, n] = t1
+            if f0 + 2 < nf:
+                out[f0 + 2, n] = t2
+            if f0 + 3 < nf:
+                out[f0 + 3, n] = t3
 
 
 # ---- resampling (resample.py) ------------------------------------------------

@@ -44,6 +44,7 @@ import math
 import numpy as np
 
 from . import cells, kernels
+from . import kinks as kink_model
 from ..physics import refraction
 
 __all__ = ["Lattice", "build_lattice", "difference_m", "IMAGE_FIELDS"]
@@ -134,6 +135,9 @@ class Lattice:
         #: a lower bound of max_shift_cells (cells) known otherwise (build_lattice:
         #: the coarse pass's, when the lattice corrects only some of its nodes)
         self.shift_floor_cells = 0.0
+        #: the linearized lattice of the exact boxes a distortion kink crosses
+        #: (kinks.KinkModel; None: none)
+        self.kinks = None
 
     @property
     def n_nodes(self):
@@ -645,7 +649,10 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         # need not span the raster (none when every occupied box is exact), the
         # coarse pass does (its extent and height range)
         lat.shift_floor_cells = Lattice(*coarse, coarse_values).max_shift_cells()
-    lat.n_corrections = n_corrections + lat.n_checks
+    # the exact boxes a kink crosses: linearized in the image displacement
+    lat.kinks, n_kink, kink_checked = kink_model.build(lat, spec, grid, accuracy_m, workers, seed)
+    lat.checked_m = max(lat.checked_m, kink_checked)
+    lat.n_corrections = n_corrections + n_kink + lat.n_checks
     return lat
 
 

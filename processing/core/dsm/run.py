@@ -195,12 +195,18 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
     occupied = lat.occupied if lat.occupied is not None else np.ones(lat.exact_box.shape, bool)
     n_occupied = int(np.count_nonzero(occupied))
     # the boxes corrected cell by cell among those where cells may land
-    n_exact_boxes = int(np.count_nonzero(lat.exact_box & occupied))
+    # (the boxes a distortion kink crosses are exact ones interpolated through the
+    # linearized lattice: kinks.py)
+    kinked = lat.kinks.box if lat.kinks is not None else np.zeros(lat.exact_box.shape, bool)
+    n_kink_boxes = int(np.count_nonzero(kinked & occupied))
+    n_exact_boxes = int(np.count_nonzero(lat.exact_box & occupied & ~kinked))
     if accuracy_m > 0:
         say(f"Lattice {lat.i_nodes.size} × {lat.j_nodes.size} × {lat.h_nodes.size} nodes "
             f"({n_boxes} boxes); {n_occupied - n_exact_boxes} of {n_occupied} occupied "
             f"boxes interpolated (checked at their centres: largest difference "
-            f"{lat.checked_m * 1000:.4f} mm), the others corrected cell by cell; "
+            f"{lat.checked_m * 1000:.4f} mm), {n_kink_boxes} of them, which a kink of a "
+            f"distortion table crosses, through the lattice linearized in the image "
+            f"displacement; the others corrected cell by cell; "
             f"{lat.n_corrections} exact corrections for the lattice.")
     else:
         say("ACCURACY = 0: every cell is corrected exactly.")
@@ -264,6 +270,7 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         "MAX_D_HORIZONTAL": t["max_d_h"], "ACCURACY_CHECKED": checked,
         "reasons": t["reasons"], "overview": t["overview"], "overview_step": step,
         "cells_exact": t["exact"], "cells_interpolated": t["interpolated"],
+        "cells_linearized": t["linearized"], "lattice_kink_boxes": n_kink_boxes,
         "lattice_nodes": (lat.i_nodes.size, lat.j_nodes.size, lat.h_nodes.size),
         "lattice_boxes": n_boxes, "lattice_exact_boxes": n_exact_boxes,
         "lattice_occupied_boxes": n_occupied, "lattice_corrections": lat.n_corrections,

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from osgeo import gdal
 
-from stereo_refraction.processing.core.dsm import cells, heights, kinks, lattice, run
+from stereo_refraction.processing.core.dsm import blocks, cells, heights, kinks, lattice, run
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 
 NODATA = dsm_testing.NODATA
@@ -406,3 +406,47 @@ def test_the_halo_bound_covers_every_cell(tmp_path, pair):
     # would not cover the cells' shift with that margin, the bound does
     assert 1.5 * np.nanmax(nodes) < cell_max
     assert 1.5 * lat.max_shift_cells() >= cell_max
+
+
+@pytest.mark.parametrize("options", [("TILED=YES", "BLOCKXSIZE=256", "BLOCKYSIZE=256"), ()])
+def test_height_pass_tiles_serve_the_blocks(tmp_path, pair, monkeypatch, options):
+    """The height pass hands the tiles it decoded to the blocks (blocks.TileSeeds):
+    on a tiled input no tile is decoded twice, on a striped one the tiles its windows
+    held are not; the raster is the one decoding every tile again gives, and no
+    tile is left held after the run (nor after a failed one)."""
+    a = _terrain(600, 530)
+    src = _write(tmp_path / "in.tif", a, "EPSG:32633", 150.0, options=options)
+    decodes = []
+    real = blocks._band
+
+    def counting(job):
+        decodes.append(1)
+        return real(job)
+
+    monkeypatch.setattr(blocks, "_band", counting)
+    kw = dict(mode="serial", cells_per_node=0.5)
+    run.correct_dsm(src, tmp_path / "seeded.tif", _spec(pair), **kw)
+    seeded = len(decodes)
+    assert not blocks._seeds and blocks._seeds_bytes[0] == 0
+    monkeypatch.setattr(blocks, "SEED_MB", 0.0)
+    decodes.clear()
+    run.correct_dsm(src, tmp_path / "decoded.tif", _spec(pair), **kw)
+    tiles = (-(-600 // blocks.BLOCK)) * (-(-530 // blocks.BLOCK))
+    assert len(decodes) == tiles
+    assert seeded == (0 if options else seeded) and seeded < tiles
+    # (to 1e-9 m: two runs in one process differ by ~4e-10 m, seeded or not; they did
+    # before the seeds too)
+    x, y = _read(tmp_path / "seeded.tif"), _read(tmp_path / "decoded.tif")
+    assert np.array_equal(np.isnan(x), np.isnan(y))
+    assert np.nanmax(np.abs(x - y)) <= 1e-9
+    # a run that fails after the height pass leaves no tile held
+    monkeypatch.setattr(blocks, "SEED_MB", 160.0)
+
+    def failing(*args, **kw):
+        assert blocks._seeds                      # the pass seeded tiles
+        raise RuntimeError("lattice failed")
+
+    monkeypatch.setattr(run, "build_lattice", failing)
+    with pytest.raises(RuntimeError, match="lattice failed"):
+        run.correct_dsm(src, tmp_path / "failed.tif", _spec(pair), **kw)
+    assert not blocks._seeds and blocks._seeds_bytes[0] == 0

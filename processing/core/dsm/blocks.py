@@ -96,6 +96,39 @@ _tiles_lock = threading.Lock()
 _tiles_bytes = [0]
 
 
+#: decoded tiles the height pass hands on (MB, per process): the blocks then take them
+#: instead of decoding the input a second time (the first SEED_MB of the raster)
+SEED_MB = 160
+_seeds = {}
+_seeds_bytes = [0]
+
+
+class TileSeeds:
+    """The height pass's windows (heights.summarize_band's ``on_window``) cut into the
+    BLOCK-aligned tiles of a run, kept for :func:`_tile` until SEED_MB are held."""
+
+    def __init__(self, input_path, band, run_id, width, height):
+        self.key = (run_id, str(input_path), band, os.getpid())
+        self.width, self.height = width, height
+
+    def __call__(self, c0, r0, data):
+        nr, nc = data.shape
+        for tr in range(-(-r0 // BLOCK), (r0 + nr) // BLOCK + 1):
+            y0, y1 = tr * BLOCK, min((tr + 1) * BLOCK, self.height)
+            if y0 >= y1 or y1 > r0 + nr:
+                continue
+            for tc in range(-(-c0 // BLOCK), (c0 + nc) // BLOCK + 1):
+                x0, x1 = tc * BLOCK, min((tc + 1) * BLOCK, self.width)
+                if x0 >= x1 or x1 > c0 + nc:
+                    continue
+                tile = data[y0 - r0:y1 - r0, x0 - c0:x1 - c0].copy()
+                with _tiles_lock:
+                    if _seeds_bytes[0] + tile.nbytes > SEED_MB * 1e6:
+                        return
+                    _seeds[self.key + (tc, tr)] = tile
+                    _seeds_bytes[0] += tile.nbytes
+
+
 def _tile(job, tc, tr):
     """The input's cells of the BLOCK-aligned tile (tc, tr) (its dtype), cached."""
     key = (job.run_id, job.input_path, job.band, os.getpid(), tc, tr)
@@ -103,6 +136,11 @@ def _tile(job, tc, tr):
         arr = _tiles.get(key)
         if arr is not None:
             _tiles.move_to_end(key)
+            return arr
+        arr = _seeds.pop(key, None)
+        if arr is not None:                  # decoded by the height pass
+            _seeds_bytes[0] -= arr.nbytes
+            _remember(key, arr)
             return arr
     band = _band(job)
     c0, r0 = tc * BLOCK, tr * BLOCK
@@ -113,20 +151,27 @@ def _tile(job, tc, tr):
     if arr is None:
         raise RuntimeError(f"cannot read {job.input_path} window ({c0}, {r0}, {nc}, {nr})")
     with _tiles_lock:
-        if key not in _tiles:
-            _tiles[key] = arr
-            _tiles_bytes[0] += arr.nbytes
-        while _tiles_bytes[0] > TILE_CACHE_MB * 1e6 and len(_tiles) > 1:
-            _, old = _tiles.popitem(last=False)
-            _tiles_bytes[0] -= old.nbytes
+        _remember(key, arr)
     return arr
 
 
+def _remember(key, arr):
+    """Keep a tile in the cache (the caller holds _tiles_lock)."""
+    if key not in _tiles:
+        _tiles[key] = arr
+        _tiles_bytes[0] += arr.nbytes
+    while _tiles_bytes[0] > TILE_CACHE_MB * 1e6 and len(_tiles) > 1:
+        _, old = _tiles.popitem(last=False)
+        _tiles_bytes[0] -= old.nbytes
+
+
 def clear_tiles():
-    """Forget the cached tiles (at the end of a run)."""
+    """Forget the cached and seeded tiles (at the start and end of a run)."""
     with _tiles_lock:
         _tiles.clear()
         _tiles_bytes[0] = 0
+        _seeds.clear()
+        _seeds_bytes[0] = 0
 
 
 def read_window(job, c0, r0, nc, nr):

@@ -131,11 +131,12 @@ def _window_side(block, tile, full, target):
     return m * max(1, target // m)
 
 
-def summarize_band(band, nodata=None, tile=None, cancelled=None):
+def summarize_band(band, nodata=None, tile=None, cancelled=None, on_window=None):
     """One pass over a GDAL band (windows aligned with its blocks and the tiles):
     the :class:`HeightSummary` of its valid cells (``nodata``: the band's nodata
     value or None).  ``cancelled()``: optional, checked between windows (returns
-    None when it says so)."""
+    None when it says so).  ``on_window(col0, row0, data)``: optional, given each
+    window read (blocks.TileSeeds keeps them for the blocks)."""
     w, h = band.XSize, band.YSize
     tile = tile_size(w, h) if tile is None else int(tile)
     bx, by = band.GetBlockSize()
@@ -155,6 +156,8 @@ def summarize_band(band, nodata=None, tile=None, cancelled=None):
             data = band.ReadAsArray(c0, r0, nc, nr)
             if data is None:
                 raise RuntimeError(f"cannot read the window ({c0}, {r0}, {nc}, {nr})")
+            if on_window is not None:
+                on_window(c0, r0, data)
             a, b, k = _reduce(data, nodata, tile)
             # windows start at tile corners (their sides are multiples of T)
             lo[r0 // tile:r0 // tile + a.shape[0], c0 // tile:c0 // tile + a.shape[1]] = a

@@ -16,10 +16,14 @@ interpolates them through the structure of the correction instead:
 - For a correction field F (cells.FIELDS) write F(P) = H(P) + J(P)·δ(x(P)), with
   J = ∂F/∂ξ (4 columns: x1, y1, x2, y2; central differences of K, step STEP_MM) and
   H = F − J·δ.  H and J are smooth to second order in δ: the kink of H is
-  ~ ½ ∂²F/∂ξ² · δ · (change of dδ/dx), µm-sized.  At the nodes of the lattice's
-  boxes a kink crosses (the nodes of their stencils) H, J and x are computed once;
-  a cell interpolates them with the lattice's own stencils and evaluates δ exactly
-  at its interpolated image point x̂ (x̂ errs by nm; δ changes by 1e-4 of that).
+  ~ ½ ∂²F/∂ξ² · δ · (change of dδ/dx), µm-sized.
+- A radial table moves a point along its radius: δ_p = u_p(r_p)·(x_p − pp_p) in
+  photo p, u = r_ideal/r − 1 at the distorted radius r.  So J·δ = u_1·A_1 + u_2·A_2
+  with A_p = J_xp·(x_p − pp_x) + J_yp·(y_p − pp_y), smooth too.  At the nodes of the
+  lattice's boxes a kink crosses (the nodes of their stencils) H, A_1, A_2 and the
+  radii r_1, r_2 are computed once; a cell interpolates them with the lattice's own
+  stencils and evaluates u exactly at its interpolated radii (they err by nm; u
+  changes by ~1e-6 a mm).
 - The bound is checked like the lattice's: every such box is checked at its centre
   and at CHECKS_PER_BOX − 1 random points against exact correction; a box whose
   check fails, whose stencil has a node not corrected, or whose image points are
@@ -49,15 +53,15 @@ STEP_MM = 0.01
 CHECKS_PER_BOX = 8
 
 _NF = len(cells.FIELDS)
-#: the rows of KinkModel.values: H of cells.FIELDS, then J (field, image coordinate),
-#: then the straight image coordinates x1, y1, x2, y2 (mm)
-N_ROWS = _NF + 4 * _NF + 4
-IMAGE_ROWS = tuple(range(_NF + 4 * _NF, N_ROWS))
+#: the rows of KinkModel.values: H of cells.FIELDS, then A (field, photo), then the
+#: radii r1, r2 (mm) of the straight back-projection from the principal points
+N_ROWS = 3 * _NF + 2
+RADIUS_ROWS = (3 * _NF, 3 * _NF + 1)
 
 
-def j_row(field, k):
-    """The row of ∂field/∂ξ_k in KinkModel.values (k: 0 x1, 1 y1, 2 x2, 3 y2)."""
-    return _NF + 4 * field + k
+def a_row(field, photo):
+    """The row of A_photo of ``field`` in KinkModel.values (photo 0 left, 1 right)."""
+    return _NF + 2 * field + photo
 
 
 @dataclasses.dataclass
@@ -80,6 +84,19 @@ def has_kinks(spec):
     return bool(spec.distortion) and any(
         getattr(c.distortion, "table_radius_mm", None) is not None
         for c in (spec.camera_left, spec.camera_right))
+
+
+def radial_factor(spec, radii):
+    """u (2, N) of the photos at distorted radii (2, N) (mm): the removal of the
+    distortion moves an image point by u·(x − principal point) (radial tables: §3),
+    so that ξ − x = u·(x − pp)."""
+    out = np.empty_like(radii)
+    for p, cam in enumerate((spec.camera_left, spec.camera_right)):
+        r = radii[p]
+        ideal, _, _ = cam.distortion.undistort(r, np.zeros_like(r))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[p] = ideal / r - 1.0
+    return out
 
 
 def undistort(spec, image):
@@ -179,16 +196,25 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
     good = np.flatnonzero(np.all(np.isfinite(fields), axis=0)
                           & np.all(np.isfinite(image), axis=0))
     if good.size:
-        xi = undistort(spec, image[:, good])
+        img = image[:, good]
+        xi = undistort(spec, img)
         jac = _jacobian(spec, grid, xi, ecef[good])
         n_corr += 8 * good.size
-        delta = xi - image[:, good]
+        # J·δ with δ = u·(x − pp) per photo: u_left·A_left + u_right·A_right,
+        # A_p = J_xp·(x_p − pp_x) + J_yp·(y_p − pp_y)
+        radii = np.empty((2, good.size))
         h = fields[:, good].copy()
-        for k4 in range(4):
-            h -= jac[:, k4] * delta[k4]
+        for p, cam in enumerate((spec.camera_left, spec.camera_right)):
+            dx = img[2 * p] - cam.principal_point_mm[0]
+            dy = img[2 * p + 1] - cam.principal_point_mm[1]
+            radii[p] = np.hypot(dx, dy)
+            values[np.array([a_row(f, p) for f in range(_NF)])[:, None], good[None]] = \
+                jac[:, 2 * p] * dx + jac[:, 2 * p + 1] * dy
+        u = radial_factor(spec, radii)
+        for p in range(2):
+            h -= u[p] * values[[a_row(f, p) for f in range(_NF)]][:, good]
         values[:_NF, good] = h
-        values[_NF:_NF + 4 * _NF, good] = jac.reshape(4 * _NF, -1)
-        values[IMAGE_ROWS[0]:, good] = image[:, good]
+        values[RADIUS_ROWS[0]:, good] = radii
     node_index = np.full(nz * ny * nx, -1, np.int64)
     node_index[sel] = np.arange(sel.size)
     model = KinkModel(np.ascontiguousarray(values.T), node_index, cand.copy())
@@ -211,7 +237,7 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
         sub[sub] = np.all(node_ok[col[sub]], axis=1)
         for f, (cam, axis) in enumerate(((cams[0], 0), (cams[0], 1), (cams[1], 0),
                                          (cams[1], 1))):
-            v = values[IMAGE_ROWS[f]][np.where(col >= 0, col, 0)]
+            v = image[f][np.where(col >= 0, col, 0)]
             vmin, vmax = v.min(axis=1), v.max(axis=1)
             mid, rad = 0.5 * (vmin + vmax), 0.5 * lam * (vmax - vmin)
             half = 0.5 * cam.format_mm[axis] - lattice_mod.EDGE_MM
@@ -273,7 +299,7 @@ def evaluate(model, lat, spec, i, j, h, rows, arrays=None):
     a linearized one.  ``arrays``: kernels.lattice_arrays of ``lat`` when known."""
     rows = list(rows)
     i, j, h = (np.ascontiguousarray(np.ravel(x), float) for x in (i, j, h))
-    want = rows + [j_row(f, k) for f in rows for k in range(4)] + list(IMAGE_ROWS)
+    want = rows + [a_row(f, p) for f in rows for p in (0, 1)] + list(RADIUS_ROWS)
     if kernels.enabled():
         a = kernels.lattice_arrays(lat) if arrays is None else arrays
         v = np.full((len(want), i.size), np.nan)
@@ -287,11 +313,9 @@ def evaluate(model, lat, spec, i, j, h, rows, arrays=None):
     out = np.full((n, i.size), np.nan)
     fin = np.flatnonzero(np.all(np.isfinite(v), axis=0))
     if fin.size:
-        x = v[-4:, fin]
-        delta = undistort(spec, x) - x
+        u = radial_factor(spec, v[-2:, fin])
         vals = v[:n, fin]
         for f in range(n):
-            for k in range(4):
-                vals[f] += v[n + 4 * f + k, fin] * delta[k]
+            vals[f] += u[0] * v[n + 2 * f, fin] + u[1] * v[n + 2 * f + 1, fin]
         out[:, fin] = vals
     return out

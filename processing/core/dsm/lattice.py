@@ -63,6 +63,10 @@ KINK_FRACTION = 0.1
 #: ... but only up to this many nodes (the band of exact boxes along a kink narrows
 #: with the boxes, the nodes grow with their square)
 KINK_NODES = 1_000_000
+#: what a cell of a kinked box costs more through the linearized lattice (kinks.py)
+#: than a plainly interpolated one, in exact corrections (measured on the bench:
+#: 0.75 µs against 0.1 µs a cell, an exact correction ~1.9 µs a cell in a block)
+LINEARIZED_CELL_COST = 0.35
 #: at most this many points per axis check
 AXIS_CHECK_POINTS = 40000
 
@@ -602,9 +606,11 @@ def build_lattice(spec, grid, h_min, h_max, accuracy_m, max_nodes=MAX_NODES, see
         kink_grow = False
         if kinked > KINK_FRACTION and 4 * lat.n_nodes < KINK_NODES and n_cells:
             # halving the boxes halves the band along the kinks: worth it when the
-            # exact cells saved outnumber the new nodes (about 3 × the old) and
-            # their checks (about as many again)
-            kink_grow = 0.5 * kinked * n_cells > 2 * 3 * lat.n_nodes
+            # exact corrections the cells saved would cost outnumber the new nodes
+            # (about 3 × the old) and their checks (about as many again); cells the
+            # linearized lattice will take cost LINEARIZED_CELL_COST of one
+            per_cell = LINEARIZED_CELL_COST if kink_model.has_kinks(spec) else 1.0
+            kink_grow = 0.5 * kinked * n_cells * per_cell > 2 * 3 * lat.n_nodes
         sizes = [nodes[0].size, nodes[1].size, nodes[2].size]
         # the axis checks that decide: not h on the table's levels, nor i and j when
         # the kinks halve them anyway (unless that would be the last round)

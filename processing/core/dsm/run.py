@@ -142,6 +142,17 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
     raster the lattice must be to be used).
     Returns a dict of the results (interface.md names) and what the report shows.
     Raises DsmError on bad input and Cancelled when cancelled (outputs deleted)."""
+    try:
+        return _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
+                            corrections_path, mode, workers, scheduler, progress,
+                            cancelled, log, cells_per_node)
+    finally:
+        blocks.clear_tiles()          # (the height pass's tiles too, whatever happened)
+
+
+def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
+                 corrections_path, mode, workers, scheduler, progress, cancelled, log,
+                 cells_per_node):
     from osgeo import gdal
 
     from .resample import RESAMPLINGS
@@ -168,9 +179,14 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
         target=_prepare_model, args=(spec,), daemon=True)
     if prepare is not None:
         prepare.start()
+    # the windows the pass decodes serve the blocks too, when they run in this process
+    run_id = uuid.uuid4().hex
+    blocks.clear_tiles()
+    seeds = (blocks.TileSeeds(input_path, band, run_id, grid.width, grid.height)
+             if mode in ("serial", "threads") and not scheduler else None)
     gdal.PushErrorHandler("CPLQuietErrorHandler")
     try:
-        summary = heights.summarize_band(rb, nodata, cancelled=cancelled)
+        summary = heights.summarize_band(rb, nodata, cancelled=cancelled, on_window=seeds)
     except RuntimeError as exc:
         raise DsmError(f"INPUT: cannot read band {band} of "
                        f"{os.path.basename(str(input_path))}: {exc}") from None
@@ -216,7 +232,7 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
     out_nodata = float(nodata) if nodata is not None else float("nan")
     step = max(1, int(math.ceil(max(grid.width, grid.height) / OVERVIEW_SIDE)))
     job = blocks.Job(str(input_path), band, grid, nodata, spec, lat, resampling, halo,
-                     float(accuracy_m), step, uuid.uuid4().hex, bool(corrections_path))
+                     float(accuracy_m), step, run_id, bool(corrections_path))
     outputs = [output_path, corrections_path]
     out = corr = None
     totals = blocks.BlockTotals()

@@ -215,10 +215,11 @@ def _format_test(spec, img):
     return np.where(sure_in, 1, np.where(sure_out, -1, 0))
 
 
-def _correct_cells(job, gi, gj, h, rng, inner):
+def _correct_cells(job, gi, gj, h, rng, inner, exact_all=False):
     """Corrections (len(FIELDS), N) of valid cells; returns (values, ok, reasons,
-    stats) with stats = (exact cells, interpolated cells, linearized cells (kinks.py),
-    largest check difference).
+    stats, check) with stats = (exact cells, interpolated cells, linearized cells
+    (kinks.py)) and check the block's sample check (:func:`_check_of`; None: none).
+    ``exact_all``: every cell exact (a block whose check failed).
 
     Lattice cells (in boxes that are not exact) are interpolated, image coordinates
     included, which tell whether both photos see the cell; the other cells, and
@@ -228,13 +229,14 @@ def _correct_cells(job, gi, gj, h, rng, inner):
     values = np.full((nf, n), np.nan)
     reasons = Counter()
     if n == 0:
-        return values, np.zeros(0, bool), reasons, (0, 0, 0, 0.0)
+        return values, np.zeros(0, bool), reasons, (0, 0, 0), None
     lat = job.lattice
     unseen = np.zeros(n, bool)
-    checked = 0.0
+    check = None
     interp = np.zeros(0, np.intp)
     use = np.zeros(n, bool)
-    if job.accuracy_m > 0:
+    lattice_on = job.accuracy_m > 0 and not exact_all
+    if lattice_on:
         c0, r0 = int(gi.min()), int(gj.min())
         plan = lat.window(c0, r0, int(gi.max()) - c0 + 1, int(gj.max()) - r0 + 1,
                           (gj - r0).astype(np.intp), (gi - c0).astype(np.intp), h)
@@ -257,7 +259,7 @@ def _correct_cells(job, gi, gj, h, rng, inner):
             interp = np.flatnonzero(use)
         values[np.ix_(fill, interp)] = plan.interpolate(interp, fill)
     lin = np.zeros(0, np.intp)
-    if job.accuracy_m > 0 and lat.kinks is not None:
+    if lattice_on and lat.kinks is not None:
         # the cells of the boxes a distortion kink crosses: the linearized lattice
         cand = np.flatnonzero(~use & ~unseen)
         if cand.size:
@@ -270,9 +272,7 @@ def _correct_cells(job, gi, gj, h, rng, inner):
         # the bound on real cells: a sample of the block's interpolated cells
         pick = _sample(rng, interp[inner[interp]], lin[inner[lin]])
         if pick.size:
-            okc, _, ex = cells.exact_corrections(job.spec, job.grid, gi[pick], gj[pick],
-                                                 h[pick])
-            mine = values[:, pick].copy()
+            mine = np.full((nf, pick.size), np.nan)     # (miss_after is not compared)
             plain = ~np.isin(pick, lin)
             if np.any(plain):
                 mine[:nf - 1, plain] = plan.interpolate(pick[plain], range(nf - 1))
@@ -280,14 +280,7 @@ def _correct_cells(job, gi, gj, h, rng, inner):
                 p = pick[~plain]
                 mine[:nf - 1, ~plain] = kinks.evaluate(lat.kinks, lat, job.spec, gi[p], gj[p],
                                                        h[p], range(nf - 1))
-            diff = difference_m(mine, ex, job.grid.metres_per_cell())
-            checked = float(diff[okc].max()) if np.any(okc) else 0.0
-            if checked > job.accuracy_m or not okc.all():
-                use[:] = False                     # the block is corrected exactly
-                unseen[:] = False
-                interp = interp[:0]
-                lin = lin[:0]
-                checked = 0.0
+            check = _check_of(gi[pick], gj[pick], h[pick], mine)
     rest = np.flatnonzero(~use & ~unseen)
     ok = use.copy()
     n_exact = 0
@@ -302,7 +295,7 @@ def _correct_cells(job, gi, gj, h, rng, inner):
     n_unseen = int(np.count_nonzero(unseen & inner))
     if n_unseen:
         reasons[NOT_SEEN.split(" (")[0]] += n_unseen
-    return values, ok, reasons, (n_exact, int(interp.size), int(lin.size), checked)
+    return values, ok, reasons, (n_exact, int(interp.size), int(lin.size)), check
 
 
 def _sample(rng, plain, linearized):
@@ -358,17 +351,26 @@ def _enu_of_shift(grid, window, gi, gj, h, di, dj, dh):
     return de, dn, du
 
 
-def compute_block(job, window, index=0):
+def _check_of(gi, gj, h, mine):
+    """A block's sample check, for :class:`_Checks`: cells (gi, gj) (global) at
+    heights h and their values (len(FIELDS), N) as the block has them."""
+    return {"i": np.asarray(gi, float), "j": np.asarray(gj, float),
+            "h": np.asarray(h, float), "mine": mine}
+
+
+def compute_block(job, window, index=0, exact_all=False):
     """Correct one block (module docstring).  Returns a dict: ``window``, ``index``,
     ``dsm`` (nrows, ncols) float64 (NaN: nodata or rejected), ``bands`` (4, nrows,
     ncols) float32 (d_east, d_north, d_up, miss_after at the output cells; None
     unless ``job.bands``), counts
     ``valid``, ``nodata``, ``rejected``, ``reasons`` (Counter of the rejected
-    cells), ``exact`` and ``interpolated`` (cells corrected each way), ``checked_m``
-    (largest difference of the block's checked cells), sums for the statistics and
-    ``overview`` (every overview_step-th cell: global row, col, d_east, d_north, d_up)."""
+    cells), ``exact`` and ``interpolated`` (cells corrected each way), ``check`` (the
+    sample of interpolated cells to check against exact correction, :class:`_Checks`
+    does it; None: none) and ``checked_m`` (0 until checked), sums for the statistics
+    and ``overview`` (every overview_step-th cell: global row, col, d_east, d_north,
+    d_up).  ``exact_all``: every cell corrected exactly (a block whose check failed)."""
     if kernels.enabled():
-        return _compute_block_compiled(job, window, index)
+        return _compute_block_compiled(job, window, index, exact_all)
     c0, r0, nc, nr = window
     grid = job.grid
     h = job.halo
@@ -377,8 +379,9 @@ def compute_block(job, window, index=0):
     inner = (ii >= c0 - ec0) & (ii < c0 - ec0 + nc) & (jj >= r0 - er0) & (jj < r0 - er0 + nr)
     rng = np.random.default_rng(index)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        values, ok, reasons, (n_exact, n_interp, n_lin, checked) = _correct_cells(
-            job, (ii + ec0).astype(float), (jj + er0).astype(float), data[jj, ii], rng, inner)
+        values, ok, reasons, (n_exact, n_interp, n_lin), check = _correct_cells(
+            job, (ii + ec0).astype(float), (jj + er0).astype(float), data[jj, ii], rng, inner,
+            exact_all)
         shape = data.shape
         corrected = np.zeros(shape, bool)
         corrected[jj[ok], ii[ok]] = True
@@ -431,7 +434,7 @@ def compute_block(job, window, index=0):
         "corrected": int(np.count_nonzero(good)),
         "rejected": n_valid - int(np.count_nonzero(good)), "reasons": reasons,
         "exact": n_exact, "interpolated": n_interp + n_lin, "linearized": n_lin,
-        "checked_m": checked, "iterations": int(iterations),
+        "check": check, "checked_m": 0.0, "iterations": int(iterations),
         # fsum: exactly rounded, so the same whatever numpy's SIMD path (alignment)
         "sum_d_up2": math.fsum((du * du).tolist()),
         "max_d_up": float(np.abs(du).max()) if du.size else 0.0,
@@ -459,7 +462,7 @@ def _kernel_lattice(job):
     return args
 
 
-def _compute_block_compiled(job, window, index):
+def _compute_block_compiled(job, window, index, exact_all=False):
     """:func:`compute_block` through the compiled loops (kernels.py): the same steps on
     dense planes of the halo window instead of lists of cells."""
     c0, r0, nc, nr = window
@@ -477,9 +480,9 @@ def _compute_block_compiled(job, window, index):
     flat_state = state.reshape(-1)
     flat_h = data.reshape(-1)
     reasons = Counter()
-    checked = 0.0
     pick = np.zeros(0, np.intp)
-    if job.accuracy_m > 0:
+    check = None
+    if job.accuracy_m > 0 and not exact_all:
         a = _kernel_lattice(job)
         kernels.lattice_window(
             data, ec0, er0, a["values"], np.array(rows, np.int64),
@@ -508,12 +511,9 @@ def _compute_block_compiled(job, window, index):
         return cells.exact_corrections(job.spec, grid, ri + float(ec0), rj + float(er0),
                                        flat_h[sel])
 
-    # the exact cells and the checked cells in one call (each call costs ~2 ms)
     rest = np.flatnonzero(flat_state == kernels.EXACT)
-    oke, why, ex = exact(np.concatenate([rest, pick]))
+    oke, why, ex = exact(rest)
     if pick.size:
-        okc, exc = oke[rest.size:], ex[:, rest.size:]
-        oke, why, ex = oke[:rest.size], why[:rest.size], ex[:, :rest.size]
         pj, pi = np.divmod(pick, shape[1])
         mine = np.full((nf, pick.size), np.nan)         # (miss_after is not compared)
         plain = flat_state[pick] == kernels.INTERPOLATED
@@ -526,20 +526,7 @@ def _compute_block_compiled(job, window, index):
                 job.lattice.kinks, job.lattice, job.spec, pi[~plain] + float(ec0),
                 pj[~plain] + float(er0), flat_h[pick[~plain]], range(nf - 1),
                 _kernel_lattice(job))
-        diff = difference_m(mine, exc, grid.metres_per_cell())
-        checked = float(diff[okc].max()) if np.any(okc) else 0.0
-        if checked > job.accuracy_m or not okc.all():
-            # the block is corrected exactly: its interpolated and unseen cells too
-            more = np.flatnonzero((flat_state == kernels.INTERPOLATED)
-                                  | (flat_state == LINEARIZED)
-                                  | (flat_state == kernels.UNSEEN))
-            okm, whym, exm = exact(more)
-            rest = np.concatenate([rest, more])
-            oke, why, ex = (np.concatenate([oke, okm]), np.concatenate([why, whym]),
-                            np.concatenate([ex, exm], axis=1))
-            state[valid] = kernels.EXACT
-            planes[1:] = np.nan
-            checked = 0.0
+        check = _check_of(pi + float(ec0), pj + float(er0), flat_h[pick], mine)
     n_lin = int(np.count_nonzero(flat_state == LINEARIZED))
     n_interp = int(np.count_nonzero(flat_state == kernels.INTERPOLATED)) + n_lin
     n_unseen = int(np.count_nonzero((state == kernels.UNSEEN) & inner))
@@ -589,7 +576,7 @@ def _compute_block_compiled(job, window, index):
         "valid": n_valid, "nodata": nr * nc - n_valid, "corrected": n_good,
         "rejected": n_valid - n_good, "reasons": reasons,
         "exact": n_exact, "interpolated": n_interp, "linearized": n_lin,
-        "checked_m": checked, "iterations": int(iterations),
+        "check": check, "checked_m": 0.0, "iterations": int(iterations),
         "sum_d_up2": float(kernels.sum_squares(du)),
         "max_d_up": float(np.abs(du_good).max()) if du_good.size else 0.0,
         "max_d_h": float(horiz.max()) if horiz.size else 0.0,
@@ -636,14 +623,70 @@ def local_workers():
                else (os.cpu_count() or 1))
 
 
+#: blocks whose sample checks go to the corrector in one call (a call costs 1–4 ms
+#: whatever its size: one per block was ~1 s of the bench's 256 blocks)
+CHECK_BATCH = 16
+
+
+class _Checks:
+    """The blocks' sample checks (compute_block's ``check``), CHECK_BATCH blocks at a
+    time, in the calling thread, before their results go on to ``on_result``: a
+    block whose check fails (a difference over the accuracy, or a checked cell the
+    corrector rejects) is computed again with every cell exact; the others get
+    ``checked_m``, their largest difference."""
+
+    def __init__(self, job, on_result):
+        self.job, self.on_result, self.held = job, on_result, []
+
+    def __call__(self, res):
+        if res.get("check") is None:
+            self.on_result(res)
+            return
+        self.held.append(res)
+        if len(self.held) >= CHECK_BATCH:
+            self.flush()
+
+    def flush(self):
+        held, self.held = self.held, []
+        if not held:
+            return
+        checks = [r["check"] for r in held]
+        ok, _, ex = cells.exact_corrections(
+            self.job.spec, self.job.grid, *(np.concatenate([c[k] for c in checks])
+                                            for k in ("i", "j", "h")))
+        diff = difference_m(np.concatenate([c["mine"] for c in checks], axis=1), ex,
+                            self.job.grid.metres_per_cell())
+        start = 0
+        for res, c in zip(held, checks):
+            part = slice(start, start + c["i"].size)
+            start = part.stop
+            okc, d = ok[part], diff[part]
+            checked = float(d[okc].max()) if np.any(okc) else 0.0
+            if checked > self.job.accuracy_m or not okc.all():
+                res = compute_block(self.job, res["window"], res["index"], exact_all=True)
+            else:
+                res["checked_m"] = checked
+            res["check"] = None
+            self.on_result(res)
+
+
 def run_blocks(job, blocks, on_result, mode="threads", workers=None, scheduler=None,
                cancelled=lambda: False):
-    """Compute ``blocks`` (windows) and hand each result to ``on_result`` (in the
-    calling thread, in completion order).  ``mode``: ``serial``, ``threads`` (this
-    machine's cores, ``workers`` threads) or ``dask`` (the workers of the Dask
-    distributed scheduler at ``scheduler``, e.g. ``tcp://host:8786``, or a
-    distributed.Client).  At most a few blocks per worker are in flight, so memory
-    does not grow with the raster.  Returns False when ``cancelled()`` stopped it."""
+    """Compute ``blocks`` (windows) and hand each result, checked (:class:`_Checks`),
+    to ``on_result`` (in the calling thread, in completion order).  ``mode``:
+    ``serial``, ``threads`` (this machine's cores, ``workers`` threads) or ``dask``
+    (the workers of the Dask distributed scheduler at ``scheduler``, e.g.
+    ``tcp://host:8786``, or a distributed.Client).  At most a few blocks per worker
+    are in flight, so memory does not grow with the raster.  Returns False when
+    ``cancelled()`` stopped it."""
+    checks = _Checks(job, on_result)
+    if not _run_blocks(job, blocks, checks, mode, workers, scheduler, cancelled):
+        return False
+    checks.flush()
+    return True
+
+
+def _run_blocks(job, blocks, on_result, mode, workers, scheduler, cancelled):
     if mode == "serial":
         for k, w in enumerate(blocks):
             if cancelled():

@@ -291,6 +291,7 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
     cell_oi = np.empty((rows, cols), np.int64)
     cell_oj = np.empty((rows, cols), np.int64)
     cell_wk = np.empty((rows, cols, mh))
+    wk_cell = np.empty(mh)
     used_i = np.zeros(ni_off, np.bool_)
     klo = nint[2] + 1
     khi = 0
@@ -321,11 +322,19 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             oi = np.int64(off_i[k, b, a]) if has_off else ci
             oj = np.int64(off_j[k, b, a]) if has_off else cj
             k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
-            wk = cell_wk[jr, ic]
-            _weights(tk - k0, mh, wk)
+            # (no view of cell_wk per cell: a view costs reference counting)
+            if mh == 2:
+                cell_wk[jr, ic, 0] = 1.0 - (tk - k0)
+                cell_wk[jr, ic, 1] = tk - k0
+            else:
+                _weights(tk - k0, mh, wk_cell)
+                for q in range(mh):
+                    cell_wk[jr, ic, q] = wk_cell[q]
             if not (has_inside and inside_box[k, b, a]):
+                for q in range(mh):
+                    wk_cell[q] = cell_wk[jr, ic, q]
                 _interp(vflat, image_fields, img, 0, first_a[oi, ic], w_a, oi, ic,
-                        first_b[oj, jr], w_b, oj, jr, k0, wk, mi, mj, mh, ny, nx, acc)
+                        first_b[oj, jr], w_b, oj, jr, k0, wk_cell, mi, mj, mh, ny, nx, acc)
                 st = _format_state(img, half_mm, edge_mm)
                 if st != INTERPOLATED:
                     state[jr, ic] = st
@@ -367,6 +376,20 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             oj = cell_oj[jr, ic]
             q0 = cell_k0[jr, ic] - klo
             r0b = first_b[oj, jr] - blo
+            if nf == 3:
+                # the DSM's three fields in registers (the same sums, in order)
+                t0 = t1 = t2 = 0.0
+                for q in range(mh):
+                    wq = cell_wk[jr, ic, q]
+                    for r in range(mj):
+                        w = wq * w_b[oj, jr, r]
+                        t0 += t[oi, 0, q0 + q, r0b + r, ic] * w
+                        t1 += t[oi, 1, q0 + q, r0b + r, ic] * w
+                        t2 += t[oi, 2, q0 + q, r0b + r, ic] * w
+                flat[0, jr * cols + ic] = t0
+                flat[1, jr * cols + ic] = t1
+                flat[2, jr * cols + ic] = t2
+                continue
             for f in range(nf):
                 acc[f] = 0.0
             for q in range(mh):

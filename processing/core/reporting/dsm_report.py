@@ -80,10 +80,14 @@ def dsm_report(result, inputs, warnings=()):
     ni, nj, nh = result["lattice_nodes"]
     acc = result["accuracy_m"]
     if acc > 0:
+        lin = result.get("cells_linearized", 0)
+        kinked = (f" ({lin} of them in the {result.get('lattice_kink_boxes', 0)} boxes a "
+                  f"kink of a radial distortion table crosses, through the lattice "
+                  f"linearized in the image displacement, each such box checked at its "
+                  f"centre and at random points)" if lin else "")
         check = (f"<p>Lattice of {ni} × {nj} × {nh} nodes: {result['cells_interpolated']} "
-                 f"cells interpolated, {result['cells_exact']} corrected exactly (boxes "
-                 f"crossed by a kink of a radial distortion table, at the edge of the "
-                 f"photos' coverage or failing their check: "
+                 f"cells interpolated{kinked}, {result['cells_exact']} corrected exactly "
+                 f"(boxes at the edge of the photos' coverage or failing their check: "
                  f"{result['lattice_exact_boxes']} of the "
                  f"{result.get('lattice_occupied_boxes', result['lattice_boxes'])} boxes "
                  f"where cells lie, of {result['lattice_boxes']}). "

@@ -312,13 +312,15 @@ def test_threads_and_processes_give_the_serial_result(tmp_path, pair):
     for key, value in outs.items():
         assert np.array_equal(value[0], base[0], equal_nan=True), key
         assert np.array_equal(value[1], base[1], equal_nan=True), key
-        # counts exactly; float statistics to 1e-12: numpy's SIMD kernels round the
-        # last bit by memory alignment, which differs between threads (seen: RMS_D_UP
-        # ...279 against ...278)
+        # counts exactly; float statistics to 1e-9 m: numpy's SIMD kernels round the
+        # last bit by memory alignment, which differs between runs (seen: RMS_D_UP
+        # ...279 against ...278; np.sin/np.arctan2 in geodesy.ecef_to_geodetic gave
+        # two runs' identical inputs latitudes an ulp apart, MAX_D_HORIZONTAL
+        # 1.1264592740146 against ...0970 m)
         assert value[2].keys() == base[2].keys(), key
         for name, v in value[2].items():
             if isinstance(v, float):
-                assert v == pytest.approx(base[2][name], rel=1e-12, abs=1e-15), (key, name)
+                assert v == pytest.approx(base[2][name], rel=1e-12, abs=1e-9), (key, name)
             else:
                 assert v == base[2][name], (key, name)
 

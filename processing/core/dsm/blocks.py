@@ -4,11 +4,15 @@ serially, in threads on this machine, or on the workers of a Dask cluster.
 A block is a window of the raster (``BLOCK`` × ``BLOCK`` cells, aligned with the
 output's tiles).  :func:`compute_block` reads the window and a halo of ``job.halo``
 cells around it (the resampling looks that far: the largest horizontal shift plus
-the interpolation stencil), corrects its valid cells seen by both photos (lattice
-or exact, cells.py / lattice.py), resamples the corrected surface onto the
-window's cells (resample.py) and returns the window's output; it touches no
-shared state, so blocks run in any order, in any process, and give the same
-numbers.  Memory is a few blocks, whatever the raster's size.
+the interpolation stencil), corrects its valid cells seen by both photos (lattice,
+linearized lattice across distortion kinks, or exact: cells.py, lattice.py,
+kinks.py), resamples the corrected surface onto the window's cells (resample.py)
+and returns the window's output with a sample of its interpolated cells; it
+touches no shared state, so blocks run in any order, in any process, and give the
+same numbers.  :func:`run_blocks` checks the samples against exact correction,
+CHECK_BATCH blocks at a time in the calling thread, and computes a block whose
+check fails again with every cell exact.  Memory is a few blocks, whatever the
+raster's size (and the height pass's tiles, TileSeeds, up to SEED_MB).
 """
 import concurrent.futures
 import math

@@ -200,6 +200,10 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
         xi = undistort(spec, img)
         jac = _jacobian(spec, grid, xi, ecef[good])
         n_corr += 8 * good.size
+        # miss_after is a distance, not smooth where it nears 0: interpolated plainly
+        # (linearized it erred by 8.8 mm on the bench against 3.6 mm plainly; it is
+        # not among the checked fields, as in the plain lattice)
+        jac[cells.FIELDS.index("miss_after")] = 0.0
         # J·δ with δ = u·(x − pp) per photo: u_left·A_left + u_right·A_right,
         # A_p = J_xp·(x_p − pp_x) + J_yp·(y_p − pp_y)
         radii = np.empty((2, good.size))

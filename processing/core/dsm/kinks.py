@@ -201,8 +201,9 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
         jac = _jacobian(spec, grid, xi, ecef[good])
         n_corr += 8 * good.size
         # miss_after is a distance, not smooth where it nears 0: interpolated plainly
-        # (linearized it erred by 8.8 mm on the bench against 3.6 mm plainly; it is
-        # not among the checked fields, as in the plain lattice)
+        # (linearized it erred by 8.8 mm on the bench's cells of these boxes, plainly
+        # 3.6 mm, with a 129² lattice; it is not among the checked fields, as in the
+        # plain lattice)
         jac[cells.FIELDS.index("miss_after")] = 0.0
         # J·δ with δ = u·(x − pp) per photo: u_left·A_left + u_right·A_right,
         # A_p = J_xp·(x_p − pp_x) + J_yp·(y_p − pp_y)
@@ -242,11 +243,8 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
         for f, (cam, axis) in enumerate(((cams[0], 0), (cams[0], 1), (cams[1], 0),
                                          (cams[1], 1))):
             v = image[f][np.where(col >= 0, col, 0)]
-            vmin, vmax = v.min(axis=1), v.max(axis=1)
-            mid, rad = 0.5 * (vmin + vmax), 0.5 * lam * (vmax - vmin)
-            half = 0.5 * cam.format_mm[axis] - lattice_mod.EDGE_MM
-            with np.errstate(invalid="ignore"):
-                sub &= np.isfinite(mid + rad) & (mid + rad <= half) & (mid - rad >= -half)
+            sub &= lattice_mod.proven_inside(v.min(axis=1), v.max(axis=1), lam,
+                                             0.5 * cam.format_mm[axis] - lattice_mod.EDGE_MM)
         ok[np.flatnonzero(mine)] = sub
     model.box.reshape(-1)[boxes[~ok]] = False
     boxes = boxes[ok]

@@ -676,6 +676,15 @@ def _finish(lat, heights, n_corrections):
 EDGE_MM = 0.01
 
 
+def proven_inside(vmin, vmax, lam, half):
+    """Where every value interpolated from stencils whose node values span [vmin,
+    vmax] lies within ±half: it lies within lam·(vmax − vmin)/2 of their midrange
+    (lam: Lattice.lebesgue).  A NaN or infinite bound is never inside."""
+    with np.errstate(invalid="ignore"):
+        mid, rad = 0.5 * (vmin + vmax), 0.5 * lam * (vmax - vmin)
+        return np.isfinite(mid + rad) & (mid + rad <= half) & (mid - rad >= -half)
+
+
 def _inside_boxes(lat, spec):
     """The boxes whose interpolated image coordinates are all at least EDGE_MM inside
     both formats, proven from the stencil's node values: an interpolated value lies
@@ -706,9 +715,7 @@ def _inside_boxes(lat, spec):
                                    np.inf, "box")
             vmax = _stencil_reduce(np.where(np.isfinite(v), v, -np.inf), lat, np.maximum,
                                    -np.inf, "box")
-        with np.errstate(invalid="ignore"):         # (a NaN node: ±inf, never inside)
-            mid, rad = 0.5 * (vmin + vmax), 0.5 * lam * (vmax - vmin)
-            ok = np.isfinite(mid + rad) & (mid + rad <= half) & (mid - rad >= -half)
+        ok = proven_inside(vmin, vmax, lam, half)
         if compiled:
             inside &= ok
         else:

@@ -181,7 +181,6 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
         prepare.start()
     # the windows the pass decodes serve the blocks too, when they run in this process
     run_id = uuid.uuid4().hex
-    blocks.clear_tiles()
     seeds = (blocks.TileSeeds(input_path, band, run_id, grid.width, grid.height)
              if mode in ("serial", "threads") and not scheduler else None)
     gdal.PushErrorHandler("CPLQuietErrorHandler")
@@ -273,7 +272,6 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
                 d.FlushCache()
         finished = True
     finally:
-        blocks.clear_tiles()
         out = corr = None
         if not finished:
             _delete(outputs)

@@ -450,3 +450,24 @@ def test_height_pass_tiles_serve_the_blocks(tmp_path, pair, monkeypatch, options
     with pytest.raises(RuntimeError, match="lattice failed"):
         run.correct_dsm(src, tmp_path / "failed.tif", _spec(pair), **kw)
     assert not blocks._seeds and blocks._seeds_bytes[0] == 0
+
+
+def test_a_run_clears_only_its_own_tiles(monkeypatch):
+    """blocks.clear_tiles(run_id) forgets that run's cached and seeded tiles and keeps
+    another's (QGIS may run two corrections at once), their byte counts with them."""
+    monkeypatch.setattr(blocks, "_tiles", blocks.OrderedDict())
+    monkeypatch.setattr(blocks, "_seeds", {})
+    monkeypatch.setattr(blocks, "_tiles_bytes", [0])
+    monkeypatch.setattr(blocks, "_seeds_bytes", [0])
+    for run_id in ("a", "b"):
+        blocks.TileSeeds("x.tif", 1, run_id, 512, 300)(0, 0, np.zeros((300, 512)))
+        with blocks._tiles_lock:
+            blocks._remember((run_id, "x.tif", 1, 0, 9, 9), np.zeros((4, 4)))
+    # (the window is the raster: its 2 × 2 tiles, the lower ones 44 rows high)
+    assert len(blocks._seeds) == 2 * 4 and blocks._seeds_bytes[0] == 2 * 300 * 512 * 8
+    blocks.clear_tiles("a")
+    assert {k[0] for k in blocks._seeds} == {"b"} and {k[0] for k in blocks._tiles} == {"b"}
+    assert blocks._seeds_bytes[0] == 300 * 512 * 8 and blocks._tiles_bytes[0] == 16 * 8
+    blocks.clear_tiles()
+    assert not blocks._seeds and not blocks._tiles
+    assert blocks._seeds_bytes[0] == 0 and blocks._tiles_bytes[0] == 0

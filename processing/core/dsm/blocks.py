@@ -169,13 +169,13 @@ def _remember(key, arr):
         _tiles_bytes[0] -= old.nbytes
 
 
-def clear_tiles():
-    """Forget the cached and seeded tiles (at the start and end of a run)."""
+def clear_tiles(run_id=None):
+    """Forget the cached and seeded tiles of the run ``run_id`` (at its end; None:
+    of every run)."""
     with _tiles_lock:
-        _tiles.clear()
-        _tiles_bytes[0] = 0
-        _seeds.clear()
-        _seeds_bytes[0] = 0
+        for store, size in ((_tiles, _tiles_bytes), (_seeds, _seeds_bytes)):
+            for key in [k for k in store if run_id is None or k[0] == run_id]:
+                size[0] -= store.pop(key).nbytes
 
 
 def read_window(job, c0, r0, nc, nr):

@@ -142,17 +142,18 @@ def correct_dsm(input_path, output_path, spec, band=1, accuracy_m=1e-4,
     raster the lattice must be to be used).
     Returns a dict of the results (interface.md names) and what the report shows.
     Raises DsmError on bad input and Cancelled when cancelled (outputs deleted)."""
+    run_id = uuid.uuid4().hex        # (tells this run's cached tiles from another's)
     try:
         return _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
                             corrections_path, mode, workers, scheduler, progress,
-                            cancelled, log, cells_per_node)
+                            cancelled, log, cells_per_node, run_id)
     finally:
-        blocks.clear_tiles()          # (the height pass's tiles too, whatever happened)
+        blocks.clear_tiles(run_id)    # (the height pass's tiles too, whatever happened)
 
 
 def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
                  corrections_path, mode, workers, scheduler, progress, cancelled, log,
-                 cells_per_node):
+                 cells_per_node, run_id):
     from osgeo import gdal
 
     from .resample import RESAMPLINGS
@@ -180,7 +181,6 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
     if prepare is not None:
         prepare.start()
     # the windows the pass decodes serve the blocks too, when they run in this process
-    run_id = uuid.uuid4().hex
     seeds = (blocks.TileSeeds(input_path, band, run_id, grid.width, grid.height)
              if mode in ("serial", "threads") and not scheduler else None)
     gdal.PushErrorHandler("CPLQuietErrorHandler")

@@ -12,7 +12,7 @@ import uuid
 
 import numpy as np
 
-from . import blocks, cells, heights, kernels
+from . import blocks, cells, heights, kernels, kinks
 from .grid import RasterGrid
 from .lattice import CELLS_PER_NODE, build_lattice
 
@@ -218,10 +218,11 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
     if accuracy_m > 0:
         say(f"Lattice {lat.i_nodes.size} × {lat.j_nodes.size} × {lat.h_nodes.size} nodes "
             f"({n_boxes} boxes); {n_occupied - n_exact_boxes} of {n_occupied} occupied "
-            f"boxes interpolated (checked at their centres: largest difference "
-            f"{lat.checked_m * 1000:.4f} mm), {n_kink_boxes} of them, which a kink of a "
-            f"distortion table crosses, through the lattice linearized in the image "
-            f"displacement; the others corrected cell by cell; "
+            f"boxes interpolated, {n_kink_boxes} of them, which a kink of a distortion "
+            f"table crosses, through the lattice linearized in the image displacement "
+            f"(checked against exact correction at every box's centre and at "
+            f"{kinks.CHECKS_PER_BOX} points of each kinked one: largest difference "
+            f"{lat.checked_m * 1000:.4f} mm); the others corrected cell by cell; "
             f"{lat.n_corrections} exact corrections for the lattice.")
     else:
         say("ACCURACY = 0: every cell is corrected exactly.")

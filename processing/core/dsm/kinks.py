@@ -267,30 +267,19 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
 
 
 def _interpolate_numpy(model, lat, i, j, h, rows):
-    """The rows ``rows`` of the model's values at points (i, j, h) (N,): Lattice.
-    interpolate's stencils and order of sums, through ``node_index``; NaN where the
-    point's box is not a linearized one."""
-    s = lat.to_s(i, j, h)
-    k, _, _ = lat._locate(s, lat.h_nodes)
-    b, _, _ = lat._locate(j, lat.j_nodes)
-    a, _, _ = lat._locate(i, lat.i_nodes)
-    inside = model.box[k, b, a]
-    off_i, off_j = lat.box_offsets(k, b, a)
-    _, a0, wa = lat._axis(i, 0, off_i)
-    _, b0, wb = lat._axis(j, 1, off_j)
-    _, k0, wk = lat._axis(s, 2)
-    nx, ny = lat.i_nodes.size, lat.j_nodes.size
+    """The rows ``rows`` of the model's values at points (i, j, h) (N,): the
+    lattice's stencils and order of sums (Lattice.stencil_sums), through
+    ``node_index``; NaN where the point's box is not a linearized one."""
     v = model.values[:, list(rows)].T
-    out = np.zeros((v.shape[0], i.size))
-    for q in range(wk.shape[0]):
-        for r in range(wb.shape[0]):
-            w_qr = wk[q] * wb[r]
-            base = ((k0 + q) * ny + b0 + r) * nx + a0
-            for c in range(wa.shape[0]):
-                col = model.node_index[base + c]
-                out += v[:, np.where(col >= 0, col, 0)] * (w_qr * wa[c])
-                inside &= col >= 0
-    out[:, ~inside] = np.nan
+    missing = np.zeros(np.size(i), bool)
+
+    def take(nodes):
+        col = model.node_index[nodes]
+        missing[col < 0] = True
+        return v[:, np.where(col >= 0, col, 0)]
+
+    out, box = lat.stencil_sums(i, j, h, take, v.shape[0])
+    out[:, missing | ~model.box[box]] = np.nan
     return out
 
 

@@ -211,6 +211,14 @@ class Lattice:
         fields = list(range(len(cells.FIELDS)) if fields is None else fields)
         if kernels.enabled():                     # the same, compiled
             return kernels.interpolate(self, i, j, h, fields)
+        v = self.values[fields].reshape(len(fields), -1)
+        return self.stencil_sums(i, j, h, lambda nodes: v[:, nodes], len(fields))[0]
+
+    def stencil_sums(self, i, j, h, take, n_fields):
+        """Σ over the stencil of each point (i, j, h) (arrays (N,)) of take(nodes)
+        (n_fields, N) (the values at the flat node indices ``nodes`` (N,)) times the
+        node's weight, in the order of sums the compiled loops keep
+        (kernels.lattice_points); returns (sums, the points' boxes (k, b, a))."""
         h = self.to_s(i, j, h)
         k, _, _ = self._locate(h, self.h_nodes)
         b, _, _ = self._locate(j, self.j_nodes)
@@ -220,15 +228,14 @@ class Lattice:
         _, b0, wb = self._axis(j, 1, off_j)
         _, k0, wk = self._axis(h, 2)
         nx, ny = self.i_nodes.size, self.j_nodes.size
-        v = self.values[fields].reshape(len(fields), -1)
-        out = np.zeros((len(fields), a0.size))
+        out = np.zeros((n_fields, a0.size))
         for q in range(wk.shape[0]):
             for r in range(wb.shape[0]):
                 w_qr = wk[q] * wb[r]
                 base = ((k0 + q) * ny + b0 + r) * nx + a0
                 for c in range(wa.shape[0]):
-                    out += v[:, base + c] * (w_qr * wa[c])
-        return out
+                    out += take(base + c) * (w_qr * wa[c])
+        return out, (k, b, a)
 
     def window(self, c0, r0, ncols, nrows, jj, ii, h):
         """The plan of a window whose cell (0, 0) is global (c0, r0), for its cells

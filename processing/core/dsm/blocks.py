@@ -627,6 +627,11 @@ def local_workers():
                else (os.cpu_count() or 1))
 
 
+#: blocks computed ahead of the caller's on_result, besides two per worker: the
+#: writer (run.py) compresses FLUSH_BLOCKS = 16 tiles at a time, and with only two
+#: per worker in flight the workers stood idle meanwhile (0.6–1 s of the bench's
+#: 8 s); each is a result of ≤ 1.5 MB
+AHEAD_BLOCKS = 24
 #: blocks whose sample checks go to the corrector in one call (a call costs 1–4 ms
 #: whatever its size: one per block was ~1 s of the bench's 256 blocks)
 CHECK_BATCH = 16
@@ -701,7 +706,7 @@ def _run_blocks(job, blocks, on_result, mode, workers, scheduler, cancelled):
         n = workers or local_workers()
         with concurrent.futures.ThreadPoolExecutor(max_workers=n) as pool:
             return _pump(lambda k, w: pool.submit(compute_block, job, w, k), blocks,
-                         on_result, 2 * n, cancelled,
+                         on_result, 2 * n + AHEAD_BLOCKS, cancelled,
                          lambda fs: concurrent.futures.wait(
                              fs, return_when=concurrent.futures.FIRST_COMPLETED)[0])
     if mode == "processes":
@@ -713,7 +718,7 @@ def _run_blocks(job, blocks, on_result, mode, workers, scheduler, cancelled):
                                                     initializer=_set_job,
                                                     initargs=(job,)) as pool:
             return _pump(lambda k, w: pool.submit(_compute_with_job, w, k), blocks,
-                         on_result, 2 * n, cancelled,
+                         on_result, 2 * n + AHEAD_BLOCKS, cancelled,
                          lambda fs: concurrent.futures.wait(
                              fs, return_when=concurrent.futures.FIRST_COMPLETED)[0])
     if mode == "dask":

@@ -120,6 +120,11 @@ class RasterGrid:
             i, j = self.ij(x, y)
         return i, j, z - self.geoid_undulation_m
 
+    def prepare(self):
+        """Build the fast maps now (else at first use; thread-safe): run.py does it
+        in a thread while the height pass reads the input."""
+        self._fast_maps()
+
     def _fast_maps(self):
         fast = self._fast
         if fast is None:

@@ -130,16 +130,27 @@ def _image_mode(spec, grid, xi, ecef, lon, lat):
     return out
 
 
-def _jacobian(spec, grid, xi, ecef):
-    """∂F/∂ξ (7, 4, N) by central differences of K at ξ (4, N) (STEP_MM)."""
+def _jacobian(spec, grid, xi, ecef, workers=1):
+    """∂F/∂ξ (7, 4, N) by central differences of K at ξ (4, N) (STEP_MM); the eight
+    corrections on ``workers`` threads."""
     lon, lat, _ = geodesy.ecef_to_geodetic(ecef)
+
+    def side(ks):
+        k, sign = divmod(ks, 2)
+        moved = xi.copy()
+        moved[k] += STEP_MM if sign == 0 else -STEP_MM
+        return _image_mode(spec, grid, moved, ecef, lon, lat)
+
+    if workers > 1:
+        import concurrent.futures
+
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            sides = list(pool.map(side, range(8)))
+    else:
+        sides = [side(ks) for ks in range(8)]
     out = np.empty((_NF, 4, xi.shape[1]))
     for k in range(4):
-        plus, minus = xi.copy(), xi.copy()
-        plus[k] += STEP_MM
-        minus[k] -= STEP_MM
-        out[:, k] = (_image_mode(spec, grid, plus, ecef, lon, lat)
-                     - _image_mode(spec, grid, minus, ecef, lon, lat)) * (0.5 / STEP_MM)
+        out[:, k] = (sides[2 * k] - sides[2 * k + 1]) * (0.5 / STEP_MM)
     return out
 
 
@@ -198,7 +209,7 @@ def build(lat, spec, grid, accuracy_m, workers=1, seed=0):
     if good.size:
         img = image[:, good]
         xi = undistort(spec, img)
-        jac = _jacobian(spec, grid, xi, ecef[good])
+        jac = _jacobian(spec, grid, xi, ecef[good], workers)
         n_corr += 8 * good.size
         # miss_after is a distance, not smooth where it nears 0: interpolated plainly
         # (linearized it erred by 8.8 mm on the bench's cells of these boxes, plainly

@@ -114,15 +114,21 @@ def _delete(paths):
                 os.remove(p)
 
 
-def _prepare_model(spec):
-    """Build what the corrector will ask of the refraction model for the pair (the ray
-    trace's tables at the cameras' heights, cached by the model); a failure is left
-    for the corrector to report."""
+def _prepare(spec, grid):
+    """Build, while the height pass reads the input, what the lattice will need and
+    does not depend on the heights: the refraction model's tables at the cameras'
+    heights (the ray trace, cached by the model: ~0.6 s) and the grid's fast maps
+    (RasterGrid.prepare: ~0.35 s, most of it numba loading its cached loops).  A
+    failure is left for the corrector to report."""
     try:
         model = spec.options().model
         for photo in (spec.left, spec.right):
             model.evaluator(float(photo.h_m) - spec.geoid_undulation_m)
     except Exception:       # noqa: BLE001 (reported where the corrector meets it)
+        pass
+    try:
+        grid.prepare()
+    except Exception:       # noqa: BLE001 (the same, where the grid is first used)
         pass
 
 
@@ -174,10 +180,10 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
         raise DsmError(f"INPUT: {exc}") from None
     # one pass over the input: the height range and where the heights are (the
     # lattice is built only where the raster has cells)
-    # the refraction model's tables of the two cameras (the ray trace: ~0.6 s) are
-    # built meanwhile, in a thread (the pass is GDAL decoding, which releases the GIL)
+    # the refraction model's tables and the grid's fast maps are built meanwhile, in
+    # a thread (the pass is GDAL decoding, which releases the GIL)
     prepare = None if mode == "serial" else threading.Thread(
-        target=_prepare_model, args=(spec,), daemon=True)
+        target=_prepare, args=(spec, grid), daemon=True)
     if prepare is not None:
         prepare.start()
     # the windows the pass decodes serve the blocks too, when they run in this process

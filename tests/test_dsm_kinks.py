@@ -135,8 +135,8 @@ def test_compiled_and_numpy_evaluations_agree(spec, built, monkeypatch):
     ref = kinks._interpolate_numpy(lat.kinks, lat, i, j, h, rows)
     got = np.full((len(rows), i.size), np.nan)
     arr = kernels.lattice_arrays(lat)
-    kernels.kink_points(i, j, h, lat.kinks.values, lat.kinks.node_index,
-                        np.array(rows, np.int64), lat.kinks.box, arr["geo"], arr["nint"],
+    kernels.kink_points(i, j, h, lat.kinks.columns(rows), len(rows), lat.kinks.node_index,
+                        lat.kinks.box, arr["geo"], arr["nint"],
                         arr["orders"], arr["off_i"], arr["off_j"], arr["has_off"],
                         arr["shift"], arr["has_shift"], got)
     assert np.isfinite(ref[0]).sum() > 4000 and np.isnan(ref[0]).sum() > 1000

@@ -116,13 +116,25 @@ def interpolate(lat, i, j, h, fields, arrays=None, lattice_order=True):
     return out
 
 
-@_jit
+@_inline
 def _weights(t, m, w):
     """m-point Lagrange weights on unit nodes 0..m−1 at t into w (lattice._lagrange;
     for m = 2 its products (t − 1)/(0 − 1) and t/1, which are 1 − t and t exactly)."""
     if m == 2:
         w[0] = 1.0 - t
         w[1] = t
+        return
+    if m == 4:
+        # the same products, each factor (t − b)/(a − b) with a − b = ±1 or ±2 as
+        # the negation or halving it rounds to exactly: two divisions instead of
+        # twelve (they were half of kink_points' time)
+        t1 = t - 1.0
+        t2 = t - 2.0
+        t3 = t - 3.0
+        w[0] = ((-t1) * (t2 * -0.5)) * (t3 / -3.0)
+        w[1] = (t * -t2) * (t3 * -0.5)
+        w[2] = ((t * 0.5) * t1) * (-t3)
+        w[3] = ((t / 3.0) * (t1 * 0.5)) * t2
         return
     for a in range(m):
         v = 1.0
@@ -455,22 +467,32 @@ def lattice_points(gi, gj, h, values, fields, geo, lows, highs, nint, orders, of
             out[f, n] = total
 
 
+#: kink_points sums this many fields per pass over a stencil (in registers)
+KINK_LANES = 12
+
+
 @_jit
-def kink_points(gi, gj, h, values, node_index, fields, box, geo, nint, orders, off_i,
+def kink_points(gi, gj, h, columns, nf, node_index, box, geo, nint, orders, off_i,
                 off_j, has_off, shift, has_shift, out):
-    """kinks.py's linearized lattice at points (gi, gj, h) (N,): the rows ``fields``
-    of ``values`` (M, rows: node-major) through ``node_index`` (node -> row of
-    values, −1: none) with the lattice's stencils in Lattice.interpolate's order of
-    sums (as :func:`lattice_points` with lattice_order) into out (len(fields), N),
-    left as it is (NaN) where the point's box is not in ``box``.  Nothing is
-    allocated per point (lattice_points' tables cost ~1 µs a point)."""
+    """kinks.py's linearized lattice at points (gi, gj, h) (N,): the first ``nf``
+    columns of ``columns`` (M, KINK_LANES·k: the fields wanted, node-major, padded;
+    KinkModel.columns) through ``node_index`` (node -> row, −1: none) with the
+    lattice's stencils in Lattice.interpolate's order of sums (as
+    :func:`lattice_points` with lattice_order) into out (nf, N), left as it is (NaN)
+    where the point's box is not in ``box``.  Nothing is allocated per point
+    (lattice_points' tables cost ~1 µs a point); each field's sum is its own chain,
+    KINK_LANES of them at a time over a node's contiguous row (the processor
+    overlaps them: 11 fields in 3 passes of 4 were 1.5× slower)."""
     mi, mj, mh = orders[0], orders[1], orders[2]
     ci, cj = (mi - 1) // 2, (mj - 1) // 2
     wa, wb, wk = np.empty(mi), np.empty(mj), np.empty(mh)
     ny, nx = nint[1] + 1, nint[0] + 1
     cols = np.empty(mh * mj * mi, np.int64)
     wts = np.empty(mh * mj * mi)
-    nf = fields.size
+    # (the lanes' index constant: columns[row, f0 + l] with f0 a variable was 1.7×
+    # slower, its bounds and sign checks not folded away)
+    groups = columns.shape[1] // KINK_LANES
+    lanes = columns.reshape(columns.shape[0], groups, KINK_LANES)
     for n in range(gi.size):
         ka, ta = _locate(gi[n], geo[0, 0], geo[0, 1], nint[0])
         kb, tb = _locate(gj[n], geo[1, 0], geo[1, 1], nint[1])
@@ -512,28 +534,35 @@ def kink_points(gi, gj, h, values, node_index, fields, box, geo, nint, orders, o
                     m += 1
         if missing:
             continue
-        # four fields at a time, each summed in stencil order: independent chains
-        # the processor overlaps (one field's sum is latency-bound)
-        for f0 in range(0, nf, 4):
-            g0 = fields[f0]
-            g1 = fields[min(f0 + 1, nf - 1)]
-            g2 = fields[min(f0 + 2, nf - 1)]
-            g3 = fields[min(f0 + 3, nf - 1)]
-            t0 = t1 = t2 = t3 = 0.0
+        for g in range(groups):
+            t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = t8 = t9 = t10 = t11 = 0.0
             for p in range(m):
                 row = cols[p]
                 w = wts[p]
-                t0 += values[row, g0] * w
-                t1 += values[row, g1] * w
-                t2 += values[row, g2] * w
-                t3 += values[row, g3] * w
-            out[f0, n] = t0
-            if f0 + 1 < nf:
-                out[f0 + 1, n] = t1
-            if f0 + 2 < nf:
-                out[f0 + 2, n] = t2
-            if f0 + 3 < nf:
-                out[f0 + 3, n] = t3
+                t0 += lanes[row, g, 0] * w
+                t1 += lanes[row, g, 1] * w
+                t2 += lanes[row, g, 2] * w
+                t3 += lanes[row, g, 3] * w
+                t4 += lanes[row, g, 4] * w
+                t5 += lanes[row, g, 5] * w
+                t6 += lanes[row, g, 6] * w
+                t7 += lanes[row, g, 7] * w
+                t8 += lanes[row, g, 8] * w
+                t9 += lanes[row, g, 9] * w
+                t10 += lanes[row, g, 10] * w
+                t11 += lanes[row, g, 11] * w
+            f0 = g * KINK_LANES
+            _put(out, f0, n, nf, t0, t1, t2, t3, t4, t5, t6, t7, t8, t9, t10, t11)
+
+
+@_inline
+def _put(out, f0, n, nf, t0, t1, t2, t3, t4, t5, t6, t7, t8, t9, t10, t11):
+    """out[f0 + l, n] = t_l for the lanes l below nf (kink_points)."""
+    out[f0, n] = t0
+    for lane, t in ((1, t1), (2, t2), (3, t3), (4, t4), (5, t5), (6, t6), (7, t7), (8, t8),
+                    (9, t9), (10, t10), (11, t11)):
+        if f0 + lane < nf:
+            out[f0 + lane, n] = t
 
 
 # ---- resampling (resample.py) ------------------------------------------------

@@ -73,10 +73,24 @@ class KinkModel:
     values: np.ndarray
     node_index: np.ndarray
     box: np.ndarray
+    _columns: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_boxes(self):
         return int(np.count_nonzero(self.box))
+
+    def columns(self, rows):
+        """The rows ``rows`` of ``values`` as kernels.kink_points takes them: (M,
+        KINK_LANES·k) contiguous, zero-padded (made once per tuple of rows: the
+        blocks all ask the same)."""
+        key = tuple(int(r) for r in rows)
+        got = self._columns.get(key)
+        if got is None:
+            lanes = kernels.KINK_LANES
+            got = np.zeros((self.values.shape[0], -(-len(key) // lanes) * lanes))
+            got[:, :len(key)] = self.values[:, list(key)]
+            self._columns[key] = got
+        return got
 
 
 def has_kinks(spec):
@@ -305,8 +319,8 @@ def evaluate(model, lat, spec, i, j, h, rows, arrays=None):
     if kernels.enabled():
         a = kernels.lattice_arrays(lat) if arrays is None else arrays
         v = np.full((len(want), i.size), np.nan)
-        kernels.kink_points(i, j, h, model.values, model.node_index,
-                            np.asarray(want, np.int64), np.ascontiguousarray(model.box),
+        kernels.kink_points(i, j, h, model.columns(want), len(want), model.node_index,
+                            np.ascontiguousarray(model.box),
                             a["geo"], a["nint"], a["orders"], a["off_i"], a["off_j"],
                             a["has_off"], a["shift"], a["has_shift"], v)
     else:

@@ -654,12 +654,14 @@ def _sample(fields, first, nfield, valid, quad, pi, pj, nearest, out):
 @_inline
 def _corner(quad, cols, rows, pi, pj):
     """Flat index of the bilinear stencil's first corner of p, −1 when p has no full
-    stencil (resample.sample: outside, or next to an invalid cell)."""
+    stencil (resample.sample: outside, or next to an invalid cell), and the
+    corner's column and row (so that no caller divides the index: an integer
+    division per iteration was a third of resample_window's time)."""
     i0 = int(math.floor(pi))
     j0 = int(math.floor(pj))
     if i0 >= 0 and i0 < cols - 1 and j0 >= 0 and j0 < rows - 1 and quad[j0 * cols + i0]:
-        return j0 * cols + i0
-    return -1
+        return j0 * cols + i0, i0, j0
+    return -1, i0, j0
 
 
 @_jit
@@ -717,10 +719,10 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
                 if it >= max_iter:
                     ok = False
                     break
-                c = _corner(qf, cols, rows, pi, pj)
+                c, ci0, cj0 = _corner(qf, cols, rows, pi, pj)
                 if c >= 0:
-                    fi = pi - c % cols
-                    fj = pj - c // cols
+                    fi = pi - ci0
+                    fj = pj - cj0
                     for f in range(2):
                         g = ff[1 + f]
                         top = g[c] + (g[c + 1] - g[c]) * fi
@@ -742,10 +744,10 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
                     extent[2] = pi
                 if pj > extent[3]:
                     extent[3] = pj
-                c = -1 if nearest else _corner(qf, cols, rows, pi, pj)
+                c, ci0, cj0 = (-1, 0, 0) if nearest else _corner(qf, cols, rows, pi, pj)
                 if c >= 0:
-                    fi = pi - c % cols
-                    fj = pj - c // cols
+                    fi = pi - ci0
+                    fj = pj - cj0
                     for f in range(nf):
                         if f == 1 or f == 2:
                             continue

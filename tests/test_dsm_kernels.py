@@ -162,7 +162,7 @@ def test_resample_window_is_resample_py(nearest):
     dsm = np.full((nr, nc), np.nan)
     bands = np.full((nb, nr, nc), np.nan)
     de, dn, du = (np.full((nr, nc), np.nan) for _ in range(3))
-    extent = np.empty(4)
+    extent = np.empty(6)
     its, failed = kernels.resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest,
                                           resample.TOLERANCE_CELLS, resample.MAX_ITERATIONS,
                                           enu, radii, 12.0, dsm, bands, de, dn, du, extent)
@@ -197,6 +197,9 @@ def test_resample_window_is_resample_py(nearest):
     assert np.allclose(dn[oj[good], oi[good]], e[:, 1], rtol=1e-12, atol=1e-15)
     assert np.allclose(du[oj[good], oi[good]], up, rtol=1e-12, atol=1e-15)
     assert extent[0] == pytest.approx(pi[okm].min()) and extent[3] == pytest.approx(pj[okm].max())
+    # the block's statistics: the largest |d_up| and horizontal correction
+    assert extent[4] == pytest.approx(np.abs(up).max(), rel=1e-12)
+    assert np.sqrt(extent[5]) == pytest.approx(np.hypot(e[:, 0], e[:, 1]).max(), rel=1e-12)
 
 
 def _lattice(tmp_path, spec, w, h, cell_m, cells_factor):

@@ -549,7 +549,7 @@ def _compute_block_compiled(job, window, index, exact_all=False):
     nb = len(rows) - 3
     bands = np.full((nb, nr, nc), np.nan)
     de, dn, du = (np.full((nr, nc), np.nan) for _ in range(3))
-    extent = np.empty(4)
+    extent = np.empty(6)
     iterations, failed = kernels.resample_window(
         planes, corrected, resample.quads(corrected), wc0, wr0, nc, nr,
         job.resampling == "nearest", resample.TOLERANCE_CELLS, resample.MAX_ITERATIONS,
@@ -565,9 +565,6 @@ def _compute_block_compiled(job, window, index, exact_all=False):
     good = np.isfinite(dsm)
     n_good = int(np.count_nonzero(good))
     n_valid = int(np.count_nonzero(valid[wr0:wr0 + nr, wc0:wc0 + nc]))
-    with np.errstate(invalid="ignore"):
-        du_good = du[good]
-        horiz = np.hypot(de[good], dn[good])
     step = job.overview_step
     orow = np.flatnonzero((np.arange(nr) + r0) % step == 0)
     ocol = np.flatnonzero((np.arange(nc) + c0) % step == 0)
@@ -582,8 +579,8 @@ def _compute_block_compiled(job, window, index, exact_all=False):
         "exact": n_exact, "interpolated": n_interp, "linearized": n_lin,
         "check": check, "checked_m": 0.0, "iterations": int(iterations),
         "sum_d_up2": float(kernels.sum_squares(du)),
-        "max_d_up": float(np.abs(du_good).max()) if du_good.size else 0.0,
-        "max_d_h": float(horiz.max()) if horiz.size else 0.0,
+        "max_d_up": float(extent[4]),
+        "max_d_h": math.sqrt(extent[5]),       # (sqrt is monotone: the largest norm)
         "overview": np.stack([(gr + r0).astype(float), (gc + c0).astype(float),
                               de[gr, gc], dn[gr, gc], du[gr, gc]]),
     }

@@ -673,8 +673,10 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
     the output window is rows wr0 … wr0 + nr − 1, columns wc0 … wc0 + nc − 1;
     ``enu`` (4, 2, 2): the bilinear coefficients of the ENU metres per cell, ``radii``
     (2,) the mean radii (m) east and north.  Fills dsm (nr, nc) (NaN where not
-    corrected), bands (nf − 4, nr, nc), de, dn, du (nr, nc) and extent (4,): the
-    smallest and largest p (i, j) that converged.  Returns (the largest number of
+    corrected), bands (nf − 4, nr, nc), de, dn, du (nr, nc) and extent (6,): the
+    smallest and largest p (i, j) that converged, then the largest |du| and
+    de² + dn² of the output cells (the block's statistics: numpy's hypot over the
+    cells afterwards was 5 % of a block).  Returns (the largest number of
     iterations, cells without a resampled value)."""
     nf, rows, cols = fields.shape
     nb = nf - 4
@@ -690,6 +692,8 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
     extent[1] = np.inf
     extent[2] = -np.inf
     extent[3] = -np.inf
+    extent[4] = 0.0
+    extent[5] = 0.0
     for oj in range(nr):
         for oi in range(nc):
             qj = oj + wr0
@@ -782,7 +786,10 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
             b = (e10 * di + e11 * dj) * (1.0 + he / radii[1])
             de[oj, oi] = a
             dn[oj, oi] = b
-            du[oj, oi] = dhp - 0.5 * (a * a / (radii[0] + he) + b * b / (radii[1] + he))
+            up = dhp - 0.5 * (a * a / (radii[0] + he) + b * b / (radii[1] + he))
+            du[oj, oi] = up
+            extent[4] = max(extent[4], abs(up))
+            extent[5] = max(extent[5], a * a + b * b)
     return it_max, failed
 
 

@@ -701,7 +701,8 @@ def _run_blocks(job, blocks, on_result, mode, workers, scheduler, cancelled):
         return True
     if mode == "threads":
         n = workers or local_workers()
-        with concurrent.futures.ThreadPoolExecutor(max_workers=n) as pool:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=n,
+                                                   initializer=_yield_to_writer) as pool:
             return _pump(lambda k, w: pool.submit(compute_block, job, w, k), blocks,
                          on_result, 2 * n + AHEAD_BLOCKS, cancelled,
                          lambda fs: concurrent.futures.wait(
@@ -721,6 +722,22 @@ def _run_blocks(job, blocks, on_result, mode, workers, scheduler, cancelled):
     if mode == "dask":
         return _run_dask(job, blocks, on_result, scheduler, cancelled)
     raise ValueError(f"unknown mode {mode!r} (serial, threads, dask)")
+
+
+#: how much nicer (Linux thread niceness) the block threads are than the caller's
+#: thread, which writes and compresses the output
+NICER = 5
+
+
+def _yield_to_writer():
+    """Make the calling block thread NICER than the writer (Linux: niceness is per
+    thread; elsewhere nothing): the writer compresses the output, the longest
+    chain of the run, while the threads are sure to find work in _pump's queue."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + NICER)
+    except (AttributeError, OSError):
+        pass
 
 
 _process_job = []

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from osgeo import gdal
 
-from stereo_refraction.processing.core.dsm import blocks, cells, heights, kinks, lattice, run
+from stereo_refraction.processing.core.dsm import (blocks, cells, heights, kernels, kinks,
+                                                  lattice, run)
 from stereo_refraction.processing.core.dsm.grid import RasterGrid
 
 NODATA = dsm_testing.NODATA
@@ -78,14 +79,23 @@ SUMMARY_CASES = [
 ]
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "numpy"])
+@pytest.mark.parametrize("dtype", [gdal.GDT_Float64, gdal.GDT_Float32], ids=["f64", "f32"])
 @pytest.mark.parametrize("options,tile,window,nodata", SUMMARY_CASES)
-def test_summary_against_brute_force(tmp_path, monkeypatch, options, tile, window, nodata):
+def test_summary_against_brute_force(tmp_path, monkeypatch, options, tile, window, nodata,
+                                     dtype, compiled):
+    """summarize_band against per-tile brute force, through kernels.tile_reduce and
+    through the numpy code (heights._reduce), on float64 and float32 bands."""
+    assert kernels.enabled(), "numba is part of make setup: the compiled path must run"
+    if not compiled:
+        monkeypatch.setenv("STEREO_REFRACTION_NUMBA", "0")
     a = _terrain(203, 150)
     # the nodata value stored as a height, and an all-invalid tile
     nd = NODATA if nodata is None else nodata
     a[60:64, 100:120] = nd
     a[96:128, 0:32] = np.nan
-    path = _write(tmp_path / "h.tif", a, "EPSG:32633", 100.0, options, nodata=nodata)
+    path = _write(tmp_path / "h.tif", a, "EPSG:32633", 100.0, options, nodata=nodata,
+                  dtype=dtype)
     monkeypatch.setattr(heights, "WINDOW_CELLS", window)
     ds = gdal.Open(path)              # (kept: a band outlives no dataset)
     band = ds.GetRasterBand(1)

@@ -31,7 +31,7 @@ except ImportError:            # optional: the numpy code serves
     numba = None
 
 __all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points", "kink_points",
-           "resample_window", "sum_squares", "interp2", "box_ranges", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
+           "resample_window", "sum_squares", "tile_reduce", "interp2", "box_ranges", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
 INVALID, INTERPOLATED, EXACT, UNSEEN = 0, 1, 2, 3
@@ -791,6 +791,30 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
             extent[4] = max(extent[4], abs(up))
             extent[5] = max(extent[5], a * a + b * b)
     return it_max, failed
+
+
+@_jit
+def tile_reduce(data, has_nodata, nodata, tile, lo, hi):
+    """heights._reduce in one pass: per tile of T × T cells of ``data`` (a window whose
+    first cell is a tile corner; float32 or float64, taken as float64) the lowest
+    and highest valid value into lo, hi (rows of tiles, columns of tiles; they must
+    hold +inf and −inf; left so where a tile has no valid cell); valid: finite and,
+    when ``has_nodata``, not ``nodata``.  Returns the count of valid cells."""
+    rows, cols = data.shape
+    n = 0
+    for r in range(rows):
+        tr = r // tile
+        for c in range(cols):
+            v = np.float64(data[r, c])
+            if not np.isfinite(v) or (has_nodata and v == nodata):
+                continue
+            tc = c // tile
+            if v < lo[tr, tc]:
+                lo[tr, tc] = v
+            if v > hi[tr, tc]:
+                hi[tr, tc] = v
+            n += 1
+    return n
 
 
 @_jit

@@ -299,10 +299,12 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
                     row += shift[brow, a0 + c] * w_a[ci, ic, c]
                 shw[brow - blo, ic] = row
     # pass 1: each cell's state, and the stencils of those to interpolate
-    cell_k0 = np.empty((rows, cols), np.int64)
-    cell_oi = np.empty((rows, cols), np.int64)
-    cell_oj = np.empty((rows, cols), np.int64)
-    cell_wk = np.empty((rows, cols, mh))
+    # (compact: 14 bytes a cell instead of 40 kept the window's in the L2 cache;
+    # pass 3 makes the weights again from t, the same bits)
+    cell_k0 = np.empty((rows, cols), np.int32)
+    cell_oi = np.empty((rows, cols), np.int8)
+    cell_oj = np.empty((rows, cols), np.int8)
+    cell_t = np.empty((rows, cols))
     wk_cell = np.empty(mh)
     used_i = np.zeros(ni_off, np.bool_)
     klo = nint[2] + 1
@@ -334,17 +336,9 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             oi = np.int64(off_i[k, b, a]) if has_off else ci
             oj = np.int64(off_j[k, b, a]) if has_off else cj
             k0 = _start(k, mh, nint[2] + 1, (mh - 1) // 2)
-            # (no view of cell_wk per cell: a view costs reference counting)
-            if mh == 2:
-                cell_wk[jr, ic, 0] = 1.0 - (tk - k0)
-                cell_wk[jr, ic, 1] = tk - k0
-            else:
-                _weights(tk - k0, mh, wk_cell)
-                for q in range(mh):
-                    cell_wk[jr, ic, q] = wk_cell[q]
+            cell_t[jr, ic] = tk - k0
             if not (has_inside and inside_box[k, b, a]):
-                for q in range(mh):
-                    wk_cell[q] = cell_wk[jr, ic, q]
+                _weights(tk - k0, mh, wk_cell)
                 _interp(vflat, image_fields, img, 0, first_a[oi, ic], w_a, oi, ic,
                         first_b[oj, jr], w_b, oj, jr, k0, wk_cell, mi, mj, mh, ny, nx, acc)
                 st = _format_state(img, half_mm, edge_mm)
@@ -363,7 +357,8 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
     # pass 2: along i, per offset in use, field, level and node row
     nlev = khi - klo
     nrow = bhi - blo
-    t = np.empty((ni_off, nf, nlev, nrow, cols))
+    # (the fields innermost: a cell's stencil reads them together)
+    t = np.empty((ni_off, nlev, nrow, cols, nf))
     plane = ny * nx
     for o in range(ni_off):
         if not used_i[o]:
@@ -378,26 +373,32 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
                         row = v[a0] * w_a[o, ic, 0]
                         for c in range(1, mi):
                             row += v[a0 + c] * w_a[o, ic, c]
-                        t[o, f, q, r, ic] = row
+                        t[o, q, r, ic, f] = row
     # pass 3: along j and s per cell (Window.interpolate's order of sums)
     for jr in range(rows):
         for ic in range(cols):
             if state[jr, ic] != INTERPOLATED:
                 continue
-            oi = cell_oi[jr, ic]
-            oj = cell_oj[jr, ic]
-            q0 = cell_k0[jr, ic] - klo
+            oi = np.int64(cell_oi[jr, ic])
+            oj = np.int64(cell_oj[jr, ic])
+            q0 = np.int64(cell_k0[jr, ic]) - klo
             r0b = first_b[oj, jr] - blo
+            tq = cell_t[jr, ic]
+            if mh == 2:
+                wk_cell[0] = 1.0 - tq
+                wk_cell[1] = tq
+            else:
+                _weights(tq, mh, wk_cell)
             if nf == 3:
                 # the DSM's three fields in registers (the same sums, in order)
                 t0 = t1 = t2 = 0.0
                 for q in range(mh):
-                    wq = cell_wk[jr, ic, q]
+                    wq = wk_cell[q]
                     for r in range(mj):
                         w = wq * w_b[oj, jr, r]
-                        t0 += t[oi, 0, q0 + q, r0b + r, ic] * w
-                        t1 += t[oi, 1, q0 + q, r0b + r, ic] * w
-                        t2 += t[oi, 2, q0 + q, r0b + r, ic] * w
+                        t0 += t[oi, q0 + q, r0b + r, ic, 0] * w
+                        t1 += t[oi, q0 + q, r0b + r, ic, 1] * w
+                        t2 += t[oi, q0 + q, r0b + r, ic, 2] * w
                 flat[0, jr * cols + ic] = t0
                 flat[1, jr * cols + ic] = t1
                 flat[2, jr * cols + ic] = t2
@@ -405,11 +406,11 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             for f in range(nf):
                 acc[f] = 0.0
             for q in range(mh):
-                wq = cell_wk[jr, ic, q]
+                wq = wk_cell[q]
                 for r in range(mj):
                     w = wq * w_b[oj, jr, r]
                     for f in range(nf):
-                        acc[f] += t[oi, f, q0 + q, r0b + r, ic] * w
+                        acc[f] += t[oi, q0 + q, r0b + r, ic, f] * w
             for f in range(nf):
                 flat[f, jr * cols + ic] = acc[f]
 

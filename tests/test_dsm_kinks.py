@@ -147,6 +147,31 @@ def test_compiled_and_numpy_evaluations_agree(spec, built, monkeypatch):
                           with_numba, equal_nan=True)
 
 
+def test_compiled_combination_is_radial_factor(spec):
+    """kernels.kink_combine against kinks.radial_factor and the numpy sum, bit for
+    bit, on radii across the whole table (its nodes included) and rows with a NaN;
+    a radius of 0 (where undistort leaves its grid look-up) makes it decline."""
+    tables = kinks._scale_grids(spec)
+    assert tables is not None                     # the Metric Camera's radial tables
+    rng = np.random.default_rng(7)
+    n, m = 3, 5000
+    r_max = spec.camera_left.distortion.max_radius_mm
+    radii = rng.uniform(0.0, 1.1 * r_max, (2, m))
+    nodes = spec.camera_left.distortion.table_radius_mm
+    nodes = nodes[nodes > 0]
+    radii[0, :nodes.size] = nodes                 # exactly on the table's kinks
+    v = np.vstack([rng.normal(size=(3 * n, m)), radii])
+    v[1, 17] = np.nan
+    out = np.full((n, m), np.nan)
+    assert kernels.kink_combine(v, n, *tables, out)
+    u = kinks.radial_factor(spec, v[-2:])
+    ref = v[:n] + (u[0] * v[n:3 * n:2] + u[1] * v[n + 1:3 * n:2])
+    ref[:, 17] = np.nan
+    assert np.array_equal(out, ref, equal_nan=True)
+    v[-1, 3] = 0.0
+    assert not kernels.kink_combine(v, n, *tables, np.full((n, m), np.nan))
+
+
 def test_a_wrong_jacobian_is_caught_by_the_checks(spec, built, monkeypatch):
     """With the central differences' step 1000× too large (J wrong by ~K‴·h²) most
     boxes fail their checks and stay exact; with it 10⁴× too large, all do.  (The

@@ -30,7 +30,7 @@ try:
 except ImportError:            # optional: the numpy code serves
     numba = None
 
-__all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points", "kink_points",
+__all__ = ["enabled", "describe", "lattice_arrays", "interpolate", "lattice_window", "lattice_points", "kink_points", "kink_combine",
            "resample_window", "sum_squares", "tile_reduce", "interp2", "box_ranges", "INVALID", "INTERPOLATED", "EXACT", "UNSEEN"]
 
 #: the cell states of lattice_window
@@ -554,6 +554,56 @@ def kink_points(gi, gj, h, columns, nf, node_index, box, geo, nint, orders, off_
                 t11 += lanes[row, g, 11] * w
             f0 = g * KINK_LANES
             _put(out, f0, n, nf, t0, t1, t2, t3, t4, t5, t6, t7, t8, t9, t10, t11)
+
+
+@_inline
+def _table_u(r, inv_cell, first, after, alpha, beta):
+    """kinks.radial_factor of one radius r (mm) through a monotone radial table's
+    look-up (RadialTableDistortion.scale_grid; _scale_grid's operations, in its
+    order): u = (r·scale)/r − 1, and False where undistort's grid path would not
+    serve (r_d not finite and > 0, scale < 0)."""
+    rd = math.sqrt(r * r + 0.0)              # (undistort(r, 0): √(x² + y²))
+    if not (rd > 0.0 and rd < np.inf):
+        return 0.0, False
+    c = int(rd * inv_cell)
+    c = min(max(c, 0), first.size - 1)      # (np.take mode="clip")
+    seg = first[c]
+    if rd >= after[c]:
+        seg += 1
+    scale = beta[seg]
+    scale /= rd
+    scale += alpha[seg]
+    if not scale >= 0.0:
+        return 0.0, False
+    return (r * scale) / r - 1.0, True
+
+
+@_jit
+def kink_combine(v, n, inv_cell, first_l, after_l, alpha_l, beta_l, first_r, after_r,
+                 alpha_r, beta_r, out):
+    """kinks.evaluate's last step, compiled: from kink_points' rows v (3n + 2, N) in
+    kinks.evaluate's layout (n fields H, their A_left, A_right interleaved, the
+    radii r1, r2 in mm) the fields H + (u_left·A_left + u_right·A_right) into out
+    (n, N) at the points whose rows are all finite, u through the cameras' radial
+    tables (_table_u); the other points are left as they are.  Returns False when
+    a point is one that undistort's grid path would not take (the caller then
+    does the whole batch in numpy, as that path decides per batch)."""
+    nv, npts = v.shape
+    for c in range(npts):
+        fin = True
+        for r in range(nv):
+            if not np.isfinite(v[r, c]):
+                fin = False
+                break
+        if not fin:
+            continue
+        u0, ok0 = _table_u(v[nv - 2, c], inv_cell[0], first_l, after_l, alpha_l, beta_l)
+        u1, ok1 = _table_u(v[nv - 1, c], inv_cell[1], first_r, after_r, alpha_r, beta_r)
+        if not (ok0 and ok1):
+            return False
+        for f in range(n):
+            out[f, c] = v[f, c] + (u0 * v[n + 2 * f, c] + u1 * v[n + 2 * f + 1, c])
+    return True
 
 
 @_inline

@@ -113,6 +113,19 @@ def radial_factor(spec, radii):
     return out
 
 
+def _scale_grids(spec):
+    """The two cameras' radial-table look-ups for kernels.kink_combine (the
+    monotone tables' RadialTableDistortion.scale_grid: inv_cell (2,), then first,
+    next, α, β of the left camera and of the right), or None when a camera has no
+    such table (radial_factor in numpy then)."""
+    grids = [getattr(c.distortion, "scale_grid", lambda: None)()
+             for c in (spec.camera_left, spec.camera_right)]
+    if any(g is None for g in grids):
+        return None
+    (il, *left), (ir, *right) = grids
+    return (np.array([il, ir]), *left, *right)
+
+
 def undistort(spec, image):
     """The undistorted image points ξ (4, N) (mm) of image points (4, N): x1, y1
     (left), x2, y2 (right), as the corrector removes the distortion (§3)."""
@@ -327,6 +340,10 @@ def evaluate(model, lat, spec, i, j, h, rows, arrays=None):
         v = _interpolate_numpy(model, lat, i, j, h, want)
     n = len(rows)
     out = np.full((n, i.size), np.nan)
+    tables = _scale_grids(spec) if kernels.enabled() else None
+    if tables is not None and kernels.kink_combine(v, n, *tables, out):
+        return out
+    out[:] = np.nan
     fin = np.flatnonzero(np.all(np.isfinite(v), axis=0))
     if fin.size:
         u = radial_factor(spec, v[-2:, fin])

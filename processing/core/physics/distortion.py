@@ -460,6 +460,17 @@ class RadialTableDistortion(_Model):
         self._inv_deriv = 1.0 / deriv if self._monotone else None
         self._grid = self._segment_grid() if self._monotone else None
 
+    def scale_grid(self):
+        """The look-up :meth:`undistort` uses for finite r_d > 0 when the table is
+        monotone, for compiled code to repeat: (1/cell (mm⁻¹), first segment per
+        cell, the next distorted node per cell (mm), α, β per segment), the scale
+        r/r_d = α_s + β_s/r_d in segment s = first[c] + (r_d ≥ next[c]), c =
+        ⌊r_d/cell⌋ clipped to the cells; None when not monotone."""
+        if self._grid is None:
+            return None
+        inv_cell, first, after, alpha, beta, _ = self._grid
+        return float(inv_cell), first, after, alpha, beta
+
     def outside_table(self, r_mm):
         """True where r (ideal radius, mm) is beyond the last tabulated radius."""
         return np.abs(np.asarray(r_mm, dtype=float)) > self.max_radius_mm

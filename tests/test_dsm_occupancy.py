@@ -119,6 +119,43 @@ def test_summary_against_brute_force(tmp_path, monkeypatch, options, tile, windo
     assert np.array_equal(arr.tile_max, hi, equal_nan=True)
 
 
+def test_summary_with_a_second_reader(tmp_path, monkeypatch):
+    """Two reader threads (second_band) give the one reader's summary, hand on every
+    window once, and a failure or a cancel in either is not a summary."""
+    import contextlib
+
+    a = _terrain(203, 150)
+    a[96:128, 0:32] = np.nan
+    path = _write(tmp_path / "h.tif", a, "EPSG:32633", 100.0,
+                  ("TILED=YES", "BLOCKXSIZE=32", "BLOCKYSIZE=32"))
+    monkeypatch.setattr(heights, "WINDOW_CELLS", 3000)       # many windows
+    ds = gdal.Open(path)
+    band = ds.GetRasterBand(1)
+    one = heights.summarize_band(band, NODATA, tile=16)
+
+    @contextlib.contextmanager
+    def second(fail=False):
+        d2 = gdal.Open(path)
+        b2 = d2.GetRasterBand(1)
+        if fail:
+            b2 = None                                    # its first read raises
+        yield b2
+
+    seen = []
+    two = heights.summarize_band(band, NODATA, tile=16, second_band=second,
+                                 on_window=lambda c0, r0, d: seen.append((c0, r0, d.shape)))
+    assert np.array_equal(two.tile_min, one.tile_min, equal_nan=True)
+    assert np.array_equal(two.tile_max, one.tile_max, equal_nan=True)
+    assert two.n_valid == one.n_valid == np.isfinite(a).sum()
+    assert len(seen) == len(set(seen)) > 4
+    assert sum(r * c for _, _, (r, c) in seen) == a.size     # every cell once
+    with pytest.raises(AttributeError):
+        heights.summarize_band(band, NODATA, tile=16, second_band=lambda: second(True))
+    calls = []
+    assert heights.summarize_band(band, NODATA, tile=16, second_band=second,
+                                  cancelled=lambda: calls.append(1) or len(calls) > 3) is None
+
+
 def test_column_ranges_against_brute_force():
     a = _terrain(203, 150)
     s = heights.summarize_array(a, None, 16)

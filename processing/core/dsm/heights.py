@@ -12,6 +12,7 @@ A cell is valid as in the block runner (blocks.read_window): finite and not the
 band's nodata value.  No qgis.
 """
 import math
+import threading
 
 import numpy as np
 
@@ -146,12 +147,18 @@ def _window_side(block, tile, full, target):
     return m * max(1, target // m)
 
 
-def summarize_band(band, nodata=None, tile=None, cancelled=None, on_window=None):
+def summarize_band(band, nodata=None, tile=None, cancelled=None, on_window=None,
+                   second_band=None):
     """One pass over a GDAL band (windows aligned with its blocks and the tiles):
     the :class:`HeightSummary` of its valid cells (``nodata``: the band's nodata
     value or None).  ``cancelled()``: optional, checked between windows (returns
     None when it says so).  ``on_window(col0, row0, data)``: optional, given each
-    window read (blocks.TileSeeds keeps them for the blocks)."""
+    window read (blocks.TileSeeds keeps them for the blocks; it may be called from
+    two threads).  ``second_band()``: optional, a context manager giving another
+    handle on the same band (its own dataset: GDAL's are not shared by threads)
+    for a second thread that reads every other window meanwhile (decoding
+    releases the GIL: the bench's pass took 1.1 s on one reader, most of it
+    decoding)."""
     w, h = band.XSize, band.YSize
     tile = tile_size(w, h) if tile is None else int(tile)
     bx, by = band.GetBlockSize()
@@ -161,22 +168,54 @@ def summarize_band(band, nodata=None, tile=None, cancelled=None, on_window=None)
     ty, tx = -(-h // tile), -(-w // tile)
     lo = np.full((ty, tx), np.nan)
     hi = np.full((ty, tx), np.nan)
-    n = 0
-    for r0 in range(0, h, wh):
-        nr = min(wh, h - r0)
-        for c0 in range(0, w, ww):
-            if cancelled is not None and cancelled():
-                return None
-            nc = min(ww, w - c0)
-            data = band.ReadAsArray(c0, r0, nc, nr)
+    wins = [(c0, r0, min(ww, w - c0), min(wh, h - r0))
+            for r0 in range(0, h, wh) for c0 in range(0, w, ww)]
+    stop = []                       # a reader's exception, or False when cancelled
+
+    def read(b, part):
+        n = 0
+        for c0, r0, nc, nr in part:
+            if stop or cancelled is not None and cancelled():
+                stop.append(False)
+                return n
+            data = b.ReadAsArray(c0, r0, nc, nr)
             if data is None:
                 raise RuntimeError(f"cannot read the window ({c0}, {r0}, {nc}, {nr})")
             if on_window is not None:
                 on_window(c0, r0, data)
-            a, b, k = _reduce(data, nodata, tile)
+            a, bb, k = _reduce(data, nodata, tile)
             # windows start at tile corners (their sides are multiples of T)
             lo[r0 // tile:r0 // tile + a.shape[0], c0 // tile:c0 // tile + a.shape[1]] = a
-            hi[r0 // tile:r0 // tile + a.shape[0], c0 // tile:c0 // tile + a.shape[1]] = b
+            hi[r0 // tile:r0 // tile + a.shape[0], c0 // tile:c0 // tile + a.shape[1]] = bb
             n += k
-    band.FlushCache()             # the pass must not leave the raster in GDAL's cache
+        b.FlushCache()            # the pass must not leave the raster in GDAL's cache
+        return n
+
+    if second_band is None or len(wins) < 2:
+        n = read(band, wins)
+    else:
+        counts = [0]
+
+        def helper():
+            try:
+                with second_band() as b2:
+                    counts[0] = read(b2, wins[1::2])
+            except BaseException as exc:        # noqa: BLE001 (raised in the caller)
+                stop.append(exc)
+
+        t = threading.Thread(target=helper, daemon=True)
+        t.start()
+        try:
+            n = read(band, wins[0::2])
+        except BaseException:
+            stop.append(False)
+            raise
+        finally:
+            t.join()
+        for exc in stop:
+            if isinstance(exc, BaseException):
+                raise exc
+        n += counts[0]
+    if stop:
+        return None
     return HeightSummary(tile, w, h, lo, hi, n)

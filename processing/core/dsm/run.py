@@ -5,6 +5,7 @@ its extent and height range, creates the outputs (GeoTIFF, tiled and compressed,
 with the input's grid, CRS and nodata), runs the blocks (blocks.py) and writes
 them as they come.  A cancelled or failed run deletes the outputs it began.
 """
+import contextlib
 import math
 import os
 import threading
@@ -189,9 +190,23 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
     # the windows the pass decodes serve the blocks too, when they run in this process
     seeds = (blocks.TileSeeds(input_path, band, run_id, grid.width, grid.height)
              if mode in ("serial", "threads") and not scheduler else None)
+    @contextlib.contextmanager
+    def second_band():                 # (for the pass's second reader thread)
+        gdal.PushErrorHandler("CPLQuietErrorHandler")
+        ds2 = None
+        try:
+            ds2 = gdal.Open(str(input_path), gdal.GA_ReadOnly)
+            if ds2 is None:
+                raise RuntimeError(gdal.GetLastErrorMsg() or "cannot open it again")
+            yield ds2.GetRasterBand(band)
+        finally:
+            ds2 = None
+            gdal.PopErrorHandler()
+
     gdal.PushErrorHandler("CPLQuietErrorHandler")
     try:
-        summary = heights.summarize_band(rb, nodata, cancelled=cancelled, on_window=seeds)
+        summary = heights.summarize_band(rb, nodata, cancelled=cancelled, on_window=seeds,
+                                         second_band=None if mode == "serial" else second_band)
     except RuntimeError as exc:
         raise DsmError(f"INPUT: cannot read band {band} of "
                        f"{os.path.basename(str(input_path))}: {exc}") from None

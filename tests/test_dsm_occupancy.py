@@ -120,10 +120,9 @@ def test_summary_against_brute_force(tmp_path, monkeypatch, options, tile, windo
 
 
 def test_summary_with_a_second_reader(tmp_path, monkeypatch):
-    """Two reader threads (second_band) give the one reader's summary, hand on every
-    window once, and a failure or a cancel in either is not a summary."""
-    import contextlib
-
+    """Two reader threads (second_band) give the one reader's summary and hand on
+    every window once; without a second handle one reader does it all; a read
+    failing in the second thread, or a cancel, is not a summary."""
     a = _terrain(203, 150)
     a[96:128, 0:32] = np.nan
     path = _write(tmp_path / "h.tif", a, "EPSG:32633", 100.0,
@@ -132,25 +131,31 @@ def test_summary_with_a_second_reader(tmp_path, monkeypatch):
     ds = gdal.Open(path)
     band = ds.GetRasterBand(1)
     one = heights.summarize_band(band, NODATA, tile=16)
+    held = []
 
-    @contextlib.contextmanager
-    def second(fail=False):
-        d2 = gdal.Open(path)
-        b2 = d2.GetRasterBand(1)
-        if fail:
-            b2 = None                                    # its first read raises
-        yield b2
+    def second():
+        held.append(gdal.Open(path))
+        return held[-1].GetRasterBand(1)
 
-    seen = []
-    two = heights.summarize_band(band, NODATA, tile=16, second_band=second,
-                                 on_window=lambda c0, r0, d: seen.append((c0, r0, d.shape)))
-    assert np.array_equal(two.tile_min, one.tile_min, equal_nan=True)
-    assert np.array_equal(two.tile_max, one.tile_max, equal_nan=True)
-    assert two.n_valid == one.n_valid == np.isfinite(a).sum()
-    assert len(seen) == len(set(seen)) > 4
-    assert sum(r * c for _, _, (r, c) in seen) == a.size     # every cell once
-    with pytest.raises(AttributeError):
-        heights.summarize_band(band, NODATA, tile=16, second_band=lambda: second(True))
+    for other in (second, lambda: None):
+        seen = []
+        two = heights.summarize_band(band, NODATA, tile=16, second_band=other,
+                                     on_window=lambda c0, r0, d: seen.append((c0, r0, d.shape)))
+        assert np.array_equal(two.tile_min, one.tile_min, equal_nan=True)
+        assert np.array_equal(two.tile_max, one.tile_max, equal_nan=True)
+        assert two.n_valid == one.n_valid == np.isfinite(a).sum()
+        assert len(seen) == len(set(seen)) > 4
+        assert sum(r * c for _, _, (r, c) in seen) == a.size     # every cell once
+
+    class Failing:
+        def ReadAsArray(self, *args):
+            raise RuntimeError("a broken second reader")
+
+        def FlushCache(self):
+            pass
+
+    with pytest.raises(RuntimeError, match="broken second reader"):
+        heights.summarize_band(band, NODATA, tile=16, second_band=Failing)
     calls = []
     assert heights.summarize_band(band, NODATA, tile=16, second_band=second,
                                   cancelled=lambda: calls.append(1) or len(calls) > 3) is None

@@ -154,11 +154,11 @@ def summarize_band(band, nodata=None, tile=None, cancelled=None, on_window=None,
     value or None).  ``cancelled()``: optional, checked between windows (returns
     None when it says so).  ``on_window(col0, row0, data)``: optional, given each
     window read (blocks.TileSeeds keeps them for the blocks; it may be called from
-    two threads).  ``second_band()``: optional, a context manager giving another
-    handle on the same band (its own dataset: GDAL's are not shared by threads)
+    two threads).  ``second_band()``: optional, another handle on the same band
+    (its own dataset: GDAL's are not shared by threads) or None (then one reader),
     for a second thread that reads every other window meanwhile (decoding
     releases the GIL: the bench's pass took 1.1 s on one reader, most of it
-    decoding)."""
+    decoding); GDAL's messages in that thread are quiet, its errors raised here."""
     w, h = band.XSize, band.YSize
     tile = tile_size(w, h) if tile is None else int(tile)
     bx, by = band.GetBlockSize()
@@ -191,17 +191,22 @@ def summarize_band(band, nodata=None, tile=None, cancelled=None, on_window=None,
         b.FlushCache()            # the pass must not leave the raster in GDAL's cache
         return n
 
-    if second_band is None or len(wins) < 2:
+    b2 = second_band() if second_band is not None and len(wins) > 1 else None
+    if b2 is None:
         n = read(band, wins)
     else:
         counts = [0]
 
         def helper():
+            from osgeo import gdal
+
+            gdal.PushErrorHandler("CPLQuietErrorHandler")     # (per thread)
             try:
-                with second_band() as b2:
-                    counts[0] = read(b2, wins[1::2])
+                counts[0] = read(b2, wins[1::2])
             except BaseException as exc:        # noqa: BLE001 (raised in the caller)
                 stop.append(exc)
+            finally:
+                gdal.PopErrorHandler()
 
         t = threading.Thread(target=helper, daemon=True)
         t.start()

@@ -5,7 +5,6 @@ its extent and height range, creates the outputs (GeoTIFF, tiled and compressed,
 with the input's grid, CRS and nodata), runs the blocks (blocks.py) and writes
 them as they come.  A cancelled or failed run deletes the outputs it began.
 """
-import contextlib
 import math
 import os
 import threading
@@ -190,18 +189,14 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
     # the windows the pass decodes serve the blocks too, when they run in this process
     seeds = (blocks.TileSeeds(input_path, band, run_id, grid.width, grid.height)
              if mode in ("serial", "threads") and not scheduler else None)
-    @contextlib.contextmanager
-    def second_band():                 # (for the pass's second reader thread)
-        gdal.PushErrorHandler("CPLQuietErrorHandler")
-        ds2 = None
+    held = []                          # (the pass's second reader's dataset)
+
+    def second_band():
         try:
-            ds2 = gdal.Open(str(input_path), gdal.GA_ReadOnly)
-            if ds2 is None:
-                raise RuntimeError(gdal.GetLastErrorMsg() or "cannot open it again")
-            yield ds2.GetRasterBand(band)
-        finally:
-            ds2 = None
-            gdal.PopErrorHandler()
+            held.append(gdal.Open(str(input_path), gdal.GA_ReadOnly))
+        except RuntimeError:
+            return None
+        return held[-1].GetRasterBand(band) if held[-1] is not None else None
 
     gdal.PushErrorHandler("CPLQuietErrorHandler")
     try:
@@ -212,6 +207,7 @@ def _correct_dsm(input_path, output_path, spec, band, accuracy_m, resampling,
                        f"{os.path.basename(str(input_path))}: {exc}") from None
     finally:
         gdal.PopErrorHandler()
+        held.clear()
         if prepare is not None:
             prepare.join()
     if summary is None:

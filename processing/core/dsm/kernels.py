@@ -309,10 +309,20 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
     used_i = np.zeros(ni_off, np.bool_)
     klo = nint[2] + 1
     khi = 0
+    plane = np.zeros(cols)
     for jr in range(rows):
         gj = gjs[jr]
         b = box_b[jr]
         in_j = gj >= lows[1] and gj <= highs[1]
+        if has_shift:
+            # the shift along j, the row's columns at once (each the same sum in the
+            # same order as per cell; per cell it was a third of this pass)
+            b0 = first_b[cj, jr]
+            plane[:] = 0.0
+            for r in range(mj):
+                w = w_b[cj, jr, r]
+                for ic in range(cols):
+                    plane[ic] += w * shw[b0 + r - blo, ic]
         for ic in range(cols):
             hv = h[jr, ic]
             if not np.isfinite(hv):
@@ -321,11 +331,7 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             gi = gis[ic]
             s = hv
             if has_shift:
-                b0 = first_b[cj, jr]
-                plane = 0.0
-                for r in range(mj):
-                    plane += w_b[cj, jr, r] * shw[b0 + r - blo, ic]
-                s = hv + plane
+                s = hv + plane[ic]
             a = box_a[ic]
             k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
             inside = (s >= lows[2] and s <= highs[2] and gi >= lows[0] and gi <= highs[0]

@@ -751,7 +751,18 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
     extent[3] = -np.inf
     extent[4] = 0.0
     extent[5] = 0.0
+    erow = np.empty((4, nc))
     for oj in range(nr):
+        # the ENU metres per cell along the row (each the per-cell formula of
+        # blocks._enu_of_shift; a row at once, vectorized: it was 15 % per cell)
+        v = oj * inv_v
+        for oi in range(nc):
+            u = oi * inv_u
+            uv = u * v
+            erow[0, oi] = enu[0, 0, 0] + enu[1, 0, 0] * u + enu[2, 0, 0] * v + enu[3, 0, 0] * uv
+            erow[1, oi] = enu[0, 0, 1] + enu[1, 0, 1] * u + enu[2, 0, 1] * v + enu[3, 0, 1] * uv
+            erow[2, oi] = enu[0, 1, 0] + enu[1, 1, 0] * u + enu[2, 1, 0] * v + enu[3, 1, 0] * uv
+            erow[3, oi] = enu[0, 1, 1] + enu[1, 1, 1] * u + enu[2, 1, 1] * v + enu[3, 1, 1] * uv
         for oi in range(nc):
             qj = oj + wr0
             qi = oi + wc0
@@ -829,13 +840,10 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
             for f in range(nb):
                 bands[f, oj, oi] = vals[4 + f]
             # ENU of the shift q − p and dh (blocks._enu_of_shift)
-            u = oi * inv_u
-            v = oj * inv_v
-            uv = u * v
-            e00 = enu[0, 0, 0] + enu[1, 0, 0] * u + enu[2, 0, 0] * v + enu[3, 0, 0] * uv
-            e01 = enu[0, 0, 1] + enu[1, 0, 1] * u + enu[2, 0, 1] * v + enu[3, 0, 1] * uv
-            e10 = enu[0, 1, 0] + enu[1, 1, 0] * u + enu[2, 1, 0] * v + enu[3, 1, 0] * uv
-            e11 = enu[0, 1, 1] + enu[1, 1, 1] * u + enu[2, 1, 1] * v + enu[3, 1, 1] * uv
+            e00 = erow[0, oi]
+            e01 = erow[1, oi]
+            e10 = erow[2, oi]
+            e11 = erow[3, oi]
             di = qi - pi
             dj = qj - pj
             he = hp + geoid_m

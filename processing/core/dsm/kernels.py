@@ -116,7 +116,7 @@ def interpolate(lat, i, j, h, fields, arrays=None, lattice_order=True):
     return out
 
 
-@_inline
+@_jit
 def _weights(t, m, w):
     """m-point Lagrange weights on unit nodes 0..m−1 at t into w (lattice._lagrange;
     for m = 2 its products (t − 1)/(0 − 1) and t/1, which are 1 − t and t exactly)."""

@@ -127,7 +127,7 @@ def _weights(t, m, w):
     if m == 4:
         # the same products, each factor (t − b)/(a − b) with a − b = ±1 or ±2 as
         # the negation or halving it rounds to exactly: two divisions instead of
-        # twelve (they were half of kink_points' time)
+        # twelve (kink_points takes up to four sets a point)
         t1 = t - 1.0
         t2 = t - 2.0
         t3 = t - 3.0
@@ -299,8 +299,8 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
                     row += shift[brow, a0 + c] * w_a[ci, ic, c]
                 shw[brow - blo, ic] = row
     # pass 1: each cell's state, and the stencils of those to interpolate
-    # (compact: 14 bytes a cell instead of 40 kept the window's in the L2 cache;
-    # pass 3 makes the weights again from t, the same bits)
+    # (compact: 14 bytes a cell instead of 40; pass 3 makes the weights again from
+    # t, the same bits)
     cell_k0 = np.empty((rows, cols), np.int32)
     cell_oi = np.empty((rows, cols), np.int8)
     cell_oj = np.empty((rows, cols), np.int8)
@@ -309,7 +309,7 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
     used_i = np.zeros(ni_off, np.bool_)
     klo = nint[2] + 1
     khi = 0
-    plane = np.zeros(cols)
+    shift_row = np.zeros(cols)
     for jr in range(rows):
         gj = gjs[jr]
         b = box_b[jr]
@@ -318,11 +318,11 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             # the shift along j, the row's columns at once (each the same sum in the
             # same order as per cell; per cell it was a third of this pass)
             b0 = first_b[cj, jr]
-            plane[:] = 0.0
+            shift_row[:] = 0.0
             for r in range(mj):
                 w = w_b[cj, jr, r]
                 for ic in range(cols):
-                    plane[ic] += w * shw[b0 + r - blo, ic]
+                    shift_row[ic] += w * shw[b0 + r - blo, ic]
         for ic in range(cols):
             hv = h[jr, ic]
             if not np.isfinite(hv):
@@ -331,7 +331,7 @@ def lattice_window(h, c0, r0, values, fields, image_fields, geo, lows, highs, ni
             gi = gis[ic]
             s = hv
             if has_shift:
-                s = hv + plane[ic]
+                s = hv + shift_row[ic]
             a = box_a[ic]
             k, tk = _locate(s, geo[2, 0], geo[2, 1], nint[2])
             inside = (s >= lows[2] and s <= highs[2] and gi >= lows[0] and gi <= highs[0]
@@ -712,8 +712,8 @@ def _sample(fields, first, nfield, valid, quad, pi, pj, nearest, out):
 def _corner(quad, cols, rows, pi, pj):
     """Flat index of the bilinear stencil's first corner of p, −1 when p has no full
     stencil (resample.sample: outside, or next to an invalid cell), and the
-    corner's column and row (so that no caller divides the index: an integer
-    division per iteration was a third of resample_window's time)."""
+    corner's column and row (so that no caller divides the index, once per
+    iteration)."""
     i0 = int(math.floor(pi))
     j0 = int(math.floor(pj))
     if i0 >= 0 and i0 < cols - 1 and j0 >= 0 and j0 < rows - 1 and quad[j0 * cols + i0]:
@@ -754,7 +754,7 @@ def resample_window(fields, valid, quad, wc0, wr0, nc, nr, nearest, tolerance, m
     erow = np.empty((4, nc))
     for oj in range(nr):
         # the ENU metres per cell along the row (each the per-cell formula of
-        # blocks._enu_of_shift; a row at once, vectorized: it was 15 % per cell)
+        # blocks._enu_of_shift; a row at once, vectorized: ~5 % of the loop)
         v = oj * inv_v
         for oi in range(nc):
             u = oi * inv_u
